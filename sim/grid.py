@@ -48,7 +48,9 @@ class GridMap:
         for what, cells in (("start", self.starts), ("patient", self.patients)):
             for s in cells:
                 if not 0 <= s < n:
-                    raise ValueError(f"{what} cell index {int(s)} is off the {self.width}x{self.height} grid")
+                    raise ValueError(
+                        f"{what} cell index {int(s)} is off the {self.width}x{self.height} grid"
+                    )
                 if obs[s]:
                     raise ValueError(f"{what} cell {self.cell(int(s))} is an obstacle")
         if len(self.starts) == 0:

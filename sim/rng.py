@@ -43,8 +43,16 @@ def uniform(st: np.ndarray) -> float:
 
 @njit(cache=True)
 def randint(st: np.ndarray, n: int) -> int:
-    """An integer in [0, n), n >= 1 (multiply-shift; bias below 2**-40 for n < 2**24)."""
-    return int((next_u64(st) >> np.uint64(11)) * np.uint64(n) >> np.uint64(53))
+    """An integer in [0, n), 1 <= n < 2**32: ``floor(u * n / 2**53)`` for a 53-bit ``u``
+    (multiply-shift; bias below 2**-21 relative for n < 2**32).
+
+    The product needs up to 85 bits, so it is formed from 32-bit halves of ``u`` (a plain
+    uint64 product overflows once n > 2048); results equal the plain formula where it fits."""
+    u = next_u64(st) >> np.uint64(11)
+    nn = np.uint64(n)
+    hi = (u >> np.uint64(32)) * nn
+    lo = (u & np.uint64(0xFFFFFFFF)) * nn
+    return int((hi + (lo >> np.uint64(32))) >> np.uint64(21))
 
 
 def seed_state(seed: int) -> np.ndarray:
