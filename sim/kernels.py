@@ -19,9 +19,12 @@ Episode protocols (DESIGN.md):
 - ``MISSION`` (1): each patient pays +2 once and is then rescued; the episode terminates when all
   are found.
 
-Dynamic obstacles (our rule; the paper gives none): after each drone step, every moving obstacle
-independently, with probability ``move_prob``, picks one of the 4 directions uniformly and moves
-there if that cell is on the grid, free, not the drone's cell and not a start or patient cell.
+Dynamic obstacles (our rule; the paper gives none): after each drone step (and after a
+``paper`` segment end has taken the drone back to its start cell; :func:`step_world` does
+both), every moving obstacle independently, with probability ``move_prob``, picks one of the 4
+directions uniformly and moves there if that cell is on the grid, free, not the drone's cell
+and not a start or patient cell. So the obstacle count never changes and start cells, patients
+and the drone's cell stay free.
 """
 
 from __future__ import annotations
@@ -119,6 +122,34 @@ def move_obstacles(
         obst[c] = 0
         obst[n] = 1
         dyn_pos[i] = n
+
+
+@njit(cache=True)
+def step_world(
+    s: int,
+    a: int,
+    start: int,
+    w: int,
+    h: int,
+    obst: np.ndarray,
+    patient_of: np.ndarray,
+    found: np.ndarray,
+    protocol: int,
+    dyn_pos: np.ndarray,
+    no_go: np.ndarray,
+    move_prob: float,
+    rng: np.ndarray,
+) -> tuple[int, int, float, int]:
+    """One whole world step in the project's one order: the drone moves (:func:`env_step`);
+    on a ``paper`` segment end it is taken back to ``start``; then the moving obstacles move
+    (:func:`move_obstacles`, never into the drone's cell). Returns
+    ``(s_reached, s_now, reward, events)``: ``s_reached`` is the cell the move reached (the
+    learner's ``s'``), ``s_now`` where the drone is after the step. Static maps (empty
+    ``dyn_pos``) draw nothing from ``rng``."""
+    s2, r, ev = env_step(s, a, w, h, obst, patient_of, found, protocol)
+    s_now = start if ev & EV_SEGMENT_END else s2
+    move_obstacles(obst, dyn_pos, no_go, s_now, move_prob, w, h, rng)
+    return s2, s_now, r, ev
 
 
 def world_arrays(m: GridMap) -> dict[str, np.ndarray]:
