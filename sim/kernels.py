@@ -145,7 +145,9 @@ def step_world(
     (:func:`move_obstacles`, never into the drone's cell). Returns
     ``(s_reached, s_now, reward, events)``: ``s_reached`` is the cell the move reached (the
     learner's ``s'``), ``s_now`` where the drone is after the step. Static maps (empty
-    ``dyn_pos``) draw nothing from ``rng``."""
+    ``dyn_pos``) draw nothing from ``rng``. Same world as calling :func:`env_step` then
+    :func:`move_obstacles` with ``drone=s_reached`` (patient and start cells are no-go either
+    way), which is what loops stepping the two kernels themselves do."""
     s2, r, ev = env_step(s, a, w, h, obst, patient_of, found, protocol)
     s_now = start if ev & EV_SEGMENT_END else s2
     move_obstacles(obst, dyn_pos, no_go, s_now, move_prob, w, h, rng)

@@ -215,3 +215,24 @@ def test_wrappers():
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
     assert obs["blocked"].tolist() == [0, 1, 1, 0]  # up free, down/left off grid, right free
+
+
+def test_render_functions_directly():
+    from sim.render import COLOURS, render_ansi, render_rgb
+
+    m = parse_map(TINY)
+    img = render_rgb(m, drone=(1, 2), cell_px=8)
+    assert img.shape == (24, 24, 3)
+    # north row on top: the patient at (0, 2) is the top-left cell, start (0, 0) bottom-left
+    assert tuple(img[4, 4]) == COLOURS["patient"]
+    assert tuple(img[20, 4]) == COLOURS["start"]
+    assert tuple(img[4, 12]) == COLOURS["drone"]  # inset square in the middle of (1, 2)
+    assert tuple(img[1, 9]) != COLOURS["drone"]  # the cell's own colour shows around it
+    assert render_rgb(m, cell_px=1).shape == (3, 3, 3)
+    text = render_ansi(m, drone=0, visited=[1, 4], found=[0])  # patient 0 is (2, 0)
+    assert text.splitlines() == ["P..", ".*.", "D*p"]
+    coloured = render_ansi(m, drone=0, color=True)
+    assert "\x1b[" in coloured and coloured.replace("\x1b[0m", "").count("D") == 1
+    obst = m.obstacles.copy()
+    obst[4] = 1
+    assert render_ansi(m, obst=obst).splitlines()[1] == ".#."

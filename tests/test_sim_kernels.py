@@ -172,3 +172,26 @@ def test_world_arrays_are_fresh_copies():
     assert int(m.obstacles.sum()) == 50
     assert len(w["dyn_pos"]) == 50
     assert len(world_arrays(paper_distribution().sample_seeded(0, 0))["dyn_pos"]) == 0
+
+
+def test_step_world_equals_env_step_then_move_obstacles():
+    """Callers that step the two kernels themselves (drone = reached cell) see the same world."""
+    m = paper_distribution(dynamic=True, move_prob=0.4).sample_seeded(2, 0)
+    wa, wb = world_arrays(m), world_arrays(m)
+    ra, rb = spawn(2, 3, 0), spawn(2, 3, 0)
+    act = spawn(2, 9, 0)
+    start = int(m.starts[0])
+    sa = sb = start
+    for _ in range(2000):
+        a = randint(act, 4)
+        _, sa, r1, e1 = step_world(
+            sa, a, start, m.width, m.height, wa["obst"], wa["patient_of"], wa["found"], PAPER,
+            wa["dyn_pos"], wa["no_go"], m.move_prob, ra,
+        )  # fmt: skip
+        s2, r2, e2 = env_step(
+            sb, a, m.width, m.height, wb["obst"], wb["patient_of"], wb["found"], PAPER
+        )
+        move_obstacles(wb["obst"], wb["dyn_pos"], wb["no_go"], s2, m.move_prob, 20, 20, rb)
+        sb = start if e2 & EV_SEGMENT_END else s2
+        assert (sa, r1, e1) == (sb, r2, e2)
+        np.testing.assert_array_equal(wa["obst"], wb["obst"])
