@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from sim.errors import MapError
-from sim.grid import GridMap
+from sim.grid import DEFAULT_MOVE_PROB, GridMap
 from sim.rng import randint, spawn
 
 MAP_STREAM = 1  # spawn(seed, MAP_STREAM, k): the map of environment k (INTERFACES.md)
@@ -126,7 +126,7 @@ class EnvDistribution:
     n_starts: int = 5
     base: tuple[int, int] = (1, 1)
     dynamic: bool = False
-    move_prob: float = 0.1
+    move_prob: float = DEFAULT_MOVE_PROB
     min_reachable: float = 0.5
     max_tries: int = 1000
     name: str = "paper"

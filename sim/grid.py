@@ -18,6 +18,10 @@ ACTION_NAMES = ("up", "down", "left", "right")
 DX = np.array([0, 0, -1, 1], dtype=np.int64)
 DY = np.array([1, -1, 0, 0], dtype=np.int64)
 
+# Default per-step move probability of each dynamic obstacle (the paper gives none; see
+# sim.generator). Here, not in sim.generator, so the text-map loader need not import numba.
+DEFAULT_MOVE_PROB = 0.1
+
 
 @dataclass(frozen=True)
 class GridMap:

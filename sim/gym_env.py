@@ -32,11 +32,14 @@
   ``spawn(n, 1, 0)`` (``new_map``). Same seed, same actions: same run, bit for bit.
 - **Dynamic obstacles** (maps with ``dynamic=True``) move after every step by
   :func:`sim.kernels.move_obstacles`; every episode starts from the map's initial layout.
+  ``dynamic=`` / ``move_prob=`` override the dynamics of every map the env uses (e.g. to make a
+  drawn map's obstacles move; ``move_prob`` then defaults to 0.1).
 - **Rendering** ``render_mode="ansi"`` (text, see :mod:`sim.render`) or ``"rgb_array"``.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, SupportsFloat
 
@@ -45,7 +48,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sim.generator import EnvDistribution, map_hash, paper_distribution
-from sim.grid import DX, DY, GridMap
+from sim.grid import DEFAULT_MOVE_PROB, DX, DY, GridMap
 from sim.kernels import EV_FOUND, EV_SEGMENT_END, EV_TERMINATED, PROTOCOLS, step_world, world_arrays
 from sim.render import render_ansi, render_rgb
 from sim.rng import randint, spawn
@@ -75,6 +78,8 @@ class QuakeSearchEnv(gym.Env[int, int]):
         protocol: str = "mission",
         max_steps: int | None = 200,
         cell_px: int = 16,
+        dynamic: bool | None = None,
+        move_prob: float | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -90,6 +95,8 @@ class QuakeSearchEnv(gym.Env[int, int]):
         self._protocol = PROTOCOLS[protocol]
         self.max_steps = max_steps
         self.cell_px = cell_px
+        self._dynamic = dynamic
+        self._move_prob = move_prob
         self.distribution = distribution if distribution is not None else paper_distribution()
         self.map_seed = map_seed
         if gridmap is None:
@@ -112,6 +119,14 @@ class QuakeSearchEnv(gym.Env[int, int]):
                 f"map {m.name!r} is {m.width}x{m.height} but this env is "
                 f"{self.gridmap.width}x{self.gridmap.height}; make a new env for another size"
             )
+        if self._dynamic is not None or self._move_prob is not None:
+            dyn = m.dynamic if self._dynamic is None else self._dynamic
+            mp = (
+                self._move_prob if self._move_prob is not None else m.move_prob or DEFAULT_MOVE_PROB
+            )
+            if not 0.0 <= mp <= 1.0:
+                raise ValueError(f"move_prob must be in [0, 1], got {mp}")
+            m = replace(m, dynamic=dyn, move_prob=mp if dyn else 0.0)
         self.gridmap = m
         self._map_hash = map_hash(m)
 

@@ -15,7 +15,8 @@ and trailing spaces are ignored. Start cells and patients are numbered in state 
 (``s = y * W + x``), which is also the order :mod:`sim.generator` uses, so dumping a map and
 loading it back gives the same map (and the same :func:`sim.generator.map_hash`).
 
-Dynamics (moving obstacles) are not part of the picture; pass ``dynamic``/``move_prob``.
+Dynamics (moving obstacles) are not part of the picture; pass ``dynamic=True`` (every ``#``
+then moves, with ``move_prob`` defaulting to :data:`sim.grid.DEFAULT_MOVE_PROB`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.errors import MapError
-from sim.grid import GridMap
+from sim.grid import DEFAULT_MOVE_PROB, GridMap
 
 OBSTACLE, START, PATIENT, FREE, DRONE = "#", "S", "P", ".", "D"
 _ALLOWED = OBSTACLE + START + PATIENT + FREE
@@ -36,7 +37,7 @@ def parse_map(
     source: str = "<string>",
     *,
     dynamic: bool = False,
-    move_prob: float = 0.0,
+    move_prob: float = DEFAULT_MOVE_PROB,
     name: str | None = None,
 ) -> GridMap:
     """Parse a text picture; raise :class:`MapError` naming ``source``, line and column."""
@@ -67,6 +68,8 @@ def parse_map(
             )
     height = len(numbered)
     # Top printed row is the north row: picture row i is y = height - 1 - i.
+    if not 0.0 <= move_prob <= 1.0:
+        raise MapError(f"{source}: move_prob must be in [0, 1], got {move_prob}")
     grid = np.array([list(row) for _, row in reversed(numbered)])
     flat = grid.reshape(-1)
     starts = np.flatnonzero(flat == START)
@@ -88,7 +91,11 @@ def parse_map(
 
 
 def load_map(
-    path: str | Path, *, dynamic: bool = False, move_prob: float = 0.0, name: str | None = None
+    path: str | Path,
+    *,
+    dynamic: bool = False,
+    move_prob: float = DEFAULT_MOVE_PROB,
+    name: str | None = None,
 ) -> GridMap:
     """Load a text picture from ``path`` (UTF-8); errors name the file, line and column."""
     p = Path(path)

@@ -236,3 +236,24 @@ def test_render_functions_directly():
     obst = m.obstacles.copy()
     obst[4] = 1
     assert render_ansi(m, obst=obst).splitlines()[1] == ".#."
+
+
+def test_dynamic_override_moves_obstacles_of_a_drawn_map():
+    env = gymnasium.make("QuakeSearch-v0", gridmap=sim_maps() / "rubble_20.txt", dynamic=True)
+    m = env.unwrapped.gridmap
+    assert m.dynamic and m.move_prob == 0.1
+    env.reset(seed=0)
+    for k in range(30):
+        env.step(k % 4)
+    now = env.unwrapped.obstacles_now
+    assert int(now.sum()) == int(m.obstacles.sum()) and not np.array_equal(now, m.obstacles)
+    env.reset()  # every episode starts from the map's layout
+    np.testing.assert_array_equal(env.unwrapped.obstacles_now, m.obstacles)
+    static = QuakeSearchEnv(distribution=paper_distribution(dynamic=True), dynamic=False)
+    assert not static.gridmap.dynamic and static.gridmap.move_prob == 0.0
+
+
+def sim_maps():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parent.parent / "missions" / "maps"

@@ -102,3 +102,10 @@ def test_shipped_maps_load(name):
     m = load_map(MAPS / name)
     assert len(m.starts) == 5 and len(m.patients) >= 1
     assert format_map(m) == (MAPS / name).read_text()
+
+
+def test_dynamic_default_move_prob_and_bad():
+    assert parse_map(PICTURE, dynamic=True).move_prob == 0.1
+    assert parse_map(PICTURE).move_prob == 0.0
+    with pytest.raises(MapError, match="move_prob"):
+        parse_map(PICTURE, dynamic=True, move_prob=2.0)
