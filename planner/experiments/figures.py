@@ -1,0 +1,85 @@
+"""Figures of the studies (PNG, matplotlib's Agg backend: no display needed): curves with 95%
+confidence bands over seeds, as the paper's Figures 5-10, and grouped bars with error bars."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from planner.experiments.stats import band, mean_ci  # noqa: E402
+
+Panel = tuple[str, dict[str, np.ndarray]]  # (title, label -> (seeds, points) array)
+
+
+def curves(
+    path: Path, panels: Sequence[Panel], xlabel: str, ylabel: str, suptitle: str = "", x0: int = 1
+) -> Path:
+    """One subplot per panel; each label's mean over seeds with its 95% t-band."""
+    n = len(panels)
+    cols = min(n, 2)
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(6.2 * cols, 3.8 * rows), squeeze=False)
+    for ax, (title, series) in zip(axes.flat, panels, strict=False):
+        for label, arr in series.items():
+            a = np.atleast_2d(np.asarray(arr, dtype=np.float64))
+            m, lo, hi = band(a)
+            x = np.arange(x0, x0 + a.shape[1])
+            (line,) = ax.plot(x, m, label=label, lw=1.3)
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def grouped_bars(
+    path: Path,
+    groups: Sequence[str],
+    series: dict[str, list[np.ndarray]],
+    ylabel: str,
+    title: str = "",
+    paper: dict[str, list[float | None]] | None = None,
+    log: bool = False,
+) -> Path:
+    """Bars per group for each series (mean over seeds, 95% error bars); published values, when
+    given, as black markers on the matching bar."""
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(groups) * max(1, len(series)) / 2), 4.0))
+    k = len(series)
+    width = 0.8 / max(k, 1)
+    x = np.arange(len(groups))
+    for i, (label, per_group) in enumerate(series.items()):
+        ivs = [mean_ci(v) for v in per_group]
+        means = np.array([iv.mean for iv in ivs])
+        err = np.array([0.0 if not np.isfinite(iv.half) else iv.half for iv in ivs])
+        pos = x - 0.4 + width * (i + 0.5)
+        ax.bar(pos, means, width, yerr=err, capsize=3, label=label)
+        if paper and label in paper:
+            pv = [np.nan if v is None else v for v in paper[label]]
+            ax.plot(pos, pv, "k_", ms=14, mew=2, label="paper" if i == 0 else None)
+    ax.set_xticks(x, groups)
+    ax.set_ylabel(ylabel)
+    if log:
+        ax.set_yscale("log")
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
