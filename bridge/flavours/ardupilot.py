@@ -1,0 +1,77 @@
+"""ArduPilot Copter: GUIDED mode.
+
+Bring-up, as ArduPilot's GUIDED-mode documentation asks: mode GUIDED (MAV_CMD_DO_SET_MODE,
+param1 = CUSTOM_MODE_ENABLED, param2 = 4), arm (MAV_CMD_COMPONENT_ARM_DISARM), then
+MAV_CMD_NAV_TAKEOFF with param7 = altitude above home (accepted only in GUIDED, armed, on the
+ground) and wait until the altitude is reached. Position targets are never ACKed and never time
+out (a vehicle holds its last one).
+
+Setpoints: ``frame="local"`` (default) sends SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED (1,
+an offset from the EKF origin, assumed to be the mission origin), type_mask 0xDF8 (position
+only; ArduPilot then yaws as WP_YAW_BEHAVIOR says, and the bridge follows the real yaw from
+ATTITUDE when it maps proximity sensors). ``frame="global"`` sends
+SET_POSITION_TARGET_GLOBAL_INT, frame GLOBAL_RELATIVE_ALT_INT (6: lat/lon in degE7, altitude
+relative to home), for vehicles whose EKF origin is not the mission origin.
+
+Modes: heartbeat ``custom_mode`` is the Copter mode number (GUIDED 4, LOITER 5, RTL 6, LAND 9).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+from bridge.errors import BridgeError
+from bridge.flavours.base import NOT_ARMED_MESSAGE, Flavour, climb_timeout_s
+from bridge.mavlink import mavlink
+
+TYPE_MASK_POS = 0xDF8  # position only (3576)
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+ON_GROUND_M = 1.0  # below this the vehicle counts as landed: takeoff, not a climb setpoint
+
+
+class ArduPilot(Flavour):
+    name: ClassVar[str] = "ardupilot"
+    autopilot_id: ClassVar[int] = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+    modes: ClassVar[dict[str, int]] = {
+        "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
+        "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
+        "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,
+    }
+    setpoint_mode: ClassVar[str] = "GUIDED"
+    hold_mode: ClassVar[str] = "LOITER"
+
+    def setpoint_message(self, north: float, east: float, down: float, yaw_rad: float) -> Any:
+        h = self.host
+        if h.settings.setpoint_frame == "global":
+            lat, lon, _ = h.geo.ned_to_global(north, east, down)
+            return h.link.mav.set_position_target_global_int_encode(
+                h.time_boot_ms(), h.target_system, h.target_component,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, TYPE_MASK_POS,
+                int(round(lat * 1e7)), int(round(lon * 1e7)), -down,
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return h.link.mav.set_position_target_local_ned_encode(
+            h.time_boot_ms(), h.target_system, h.target_component,
+            MAV_FRAME_LOCAL_NED, TYPE_MASK_POS,
+            north, east, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def prepare(self, altitude_m: float, arm: bool) -> None:
+        h = self.host
+        if not h.armed and not arm:
+            raise BridgeError(NOT_ARMED_MESSAGE)
+        n, e, d = h.wait_position()
+        self.set_mode("GUIDED")
+        self.ensure_armed(arm)
+        alt_now = -d
+        tol = h.altitude_tolerance(altitude_m)
+        if abs(alt_now - altitude_m) <= tol:
+            return
+        if alt_now < ON_GROUND_M:
+            h.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0,
+                      float(altitude_m))
+        else:
+            # already flying: takeoff would be refused; climb or descend with a setpoint
+            self.send_setpoint(n, e, -altitude_m, h.geo.yaw_rad)
+        h.wait_altitude(altitude_m, climb_timeout_s(altitude_m, h.settings.climb_mps,
+                                                    h.settings.arrival_base_s))

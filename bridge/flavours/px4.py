@@ -1,0 +1,103 @@
+"""PX4: OFFBOARD control with a position setpoint stream.
+
+Bring-up, as PX4's offboard documentation asks: stream SET_POSITION_TARGET_LOCAL_NED (frame
+LOCAL_NED = 1, type_mask 0x9F8 = position + yaw) above 2 Hz *before* switching mode (PX4 refuses
+OFFBOARD without a live stream) and keep streaming *during* OFFBOARD (PX4 runs its offboard-loss
+failsafe when the stream stops for COM_OF_LOSS_T); then MAV_CMD_DO_SET_MODE (param1 =
+CUSTOM_MODE_ENABLED, param2 = main mode 6), arm, and climb by holding a setpoint at the search
+altitude above the current position. The stream is a background thread at ``stream_hz``
+(20 Hz like MAVSDK) holding the latest target; ``goto_cell`` updates it.
+
+Modes: heartbeat ``custom_mode = main << 16 | sub << 24`` (OFFBOARD 0x60000, HOLD =
+AUTO.LOITER 0x3040000, RTL 0x5040000, LAND 0x6040000).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from bridge.errors import BridgeError
+from bridge.flavours.base import (
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    NOT_ARMED_MESSAGE,
+    Flavour,
+    KeepAlive,
+    climb_timeout_s,
+)
+from bridge.mavlink import mavlink
+
+TYPE_MASK_POS_YAW = 0x9F8  # ignore velocity, acceleration, yaw rate (2552)
+
+
+def px4_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+class PX4(Flavour):
+    name: ClassVar[str] = "px4"
+    autopilot_id: ClassVar[int] = 12  # MAV_AUTOPILOT_PX4
+    modes: ClassVar[dict[str, int]] = {
+        "MANUAL": px4_mode(1),
+        "ALTCTL": px4_mode(2),
+        "POSCTL": px4_mode(3),
+        "READY": px4_mode(4, 1),
+        "TAKEOFF": px4_mode(4, 2),
+        "HOLD": px4_mode(4, 3),
+        "MISSION": px4_mode(4, 4),
+        "RTL": px4_mode(4, 5),
+        "LAND": px4_mode(4, 6),
+        "ACRO": px4_mode(5),
+        "OFFBOARD": px4_mode(6),
+        "STABILIZED": px4_mode(7),
+    }
+    setpoint_mode: ClassVar[str] = "OFFBOARD"
+    hold_mode: ClassVar[str] = "HOLD"
+
+    def __init__(self, host: Any) -> None:
+        super().__init__(host)
+        self.stream: KeepAlive = host.keepalive
+
+    def set_mode_params(self, mode: str) -> tuple[float, float, float]:
+        cm = self.modes[mode]
+        return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float((cm >> 16) & 0xFF),
+                float((cm >> 24) & 0xFF))
+
+    def setpoint_message(self, north: float, east: float, down: float, yaw_rad: float) -> Any:
+        h = self.host
+        return h.link.mav.set_position_target_local_ned_encode(
+            h.time_boot_ms(), h.target_system, h.target_component,
+            mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_YAW,
+            north, east, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rad, 0.0)
+
+    def send_setpoint(self, north: float, east: float, down: float, yaw_rad: float) -> None:
+        msg = self.setpoint_message(north, east, down, yaw_rad)
+        self.stream.set_target(msg)  # the stream holds it until the next one
+        self.host.send(msg)  # and now, not up to 50 ms later: latency matters on the mock
+
+    def prepare(self, altitude_m: float, arm: bool) -> None:
+        h = self.host
+        if not h.armed and not arm:
+            raise BridgeError(NOT_ARMED_MESSAGE)  # before touching modes or streams
+        n, e, _d = h.wait_position()
+        yaw = h.geo.yaw_rad
+        # hold the current horizontal position at the search altitude: the climb target
+        self.stream.set_target(self.setpoint_message(n, e, -altitude_m, yaw))
+        h.keepalive.kick()
+        # PX4 accepts OFFBOARD only with a live stream: let a few setpoints go out first
+        start = self.stream.sent_setpoints
+        h.wait_until(lambda: self.stream.sent_setpoints - start >= 5, 2.0,
+                     "the setpoint stream to start")
+        self.set_mode("OFFBOARD")
+        self.ensure_armed(arm)
+        h.wait_altitude(altitude_m, climb_timeout_s(altitude_m, h.settings.climb_mps,
+                                                    h.settings.arrival_base_s))
+
+    def finish(self, action: str) -> None:
+        try:
+            super().finish(action)
+        finally:
+            # out of OFFBOARD the stream is useless; in it, stopping lets PX4's failsafe act
+            self.stream.clear_target()
+
+    def close(self) -> None:
+        self.stream.clear_target()

@@ -1,0 +1,629 @@
+"""The vehicle as the planner sees it: connect, prepare, go to a cell, sense, finish.
+
+One :class:`Vehicle` per link. All receiving happens in the caller's thread (inside the calls
+below); a background :class:`~bridge.flavours.base.KeepAlive` thread only *sends* (our 1 Hz GCS
+heartbeat, and PX4's setpoint stream).
+
+``goto_cell(x, y)``:
+
+1. the safety gate (:func:`bridge.safety.check_setpoint`): a cell off the grid, outside the fence,
+   known blocked (mission map) or sensed blocked (proximity, refreshed at every arrival) gets
+   ``blocked=True, moved=False`` at once, *without any traffic* (the paper's bump);
+2. otherwise the flavour's position setpoint goes out, and the bridge waits for a
+   LOCAL_POSITION_NED (GLOBAL_POSITION_INT with ``setpoint_frame="global"``) newer than the
+   setpoint and within the acceptance radius (``acceptance_frac * cell_m``, default 0.25 cells)
+   of the target. The wait is ``arrival_base_s + arrival_k * cell_m / speed_mps`` (so the same
+   mission works on the instant mock, ``speed_mps=inf``, and on a real copter); on timeout the
+   setpoint is sent again, up to ``max_retries`` times (counted);
+3. a STATUSTEXT "target blocked" from the vehicle (the mock's refusal, MAVLink conventions) ends
+   the step as a bump with traffic, and the target joins the sensed-blocked cells;
+4. after the retries: if the vehicle is nearest the target it counts as arrived, if it is still
+   nearest its start cell as a bump (``reason="no_progress"``); anywhere else is an error.
+
+Senses for the new cell (``neighbours_blocked`` in action order, ``detections``) are those that
+arrived after the setpoint (the mock sends them just before its arrival position). With
+``settle_s > 0`` (real vehicles) the bridge waits that long after arrival and then wants readings
+newer than the arrival, waiting up to ``sense_timeout_s`` for directions that have a sensor.
+``neighbours_blocked[a]`` is True when the neighbour is off the grid, in the known map, or
+sensed blocked.
+
+Detections (NAMED_VALUE_INT "PATIENT" from component 191) are attributed to the cell the vehicle
+is in when they arrive; during a step, to the cell being entered (the mock reports a patient
+before its arrival position), except a repeat of a patient already seen at the cell being left
+while the vehicle is still nearest it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from bridge.errors import BridgeError, LinkLost
+from bridge.flavours import Flavour, KeepAlive, flavour_class
+from bridge.geo import GeoFrame
+from bridge.mavlink import AUTOPILOT_COMPONENT_ID, Link, mavlink
+from bridge.safety import SafetyLimits, check_setpoint
+from bridge.sensing import (
+    DETECTOR_COMPONENT_ID,
+    N_DIRECTIONS,
+    Proximity,
+    neighbour_cell,
+    parse_detection,
+)
+from bridge.tlog import TlogWriter
+
+_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
+                 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+BLOCKED_TEXT = "target blocked"
+
+
+@dataclass(frozen=True)
+class BridgeSettings:
+    """Timing and behaviour knobs of the bridge (mission ``bridge:`` settings)."""
+
+    acceptance_frac: float = 0.25  # arrival radius as a fraction of the cell size
+    speed_mps: float = 5.0  # vehicle ground speed; math.inf for the instant mock
+    arrival_base_s: float = 1.0
+    arrival_k: float = 2.0  # slack factor on the nominal travel time of one cell
+    max_retries: int = 3  # setpoint resends per step
+    command_timeout_s: float = 0.5  # wait for a COMMAND_ACK (MAVSDK: 0.5 s)
+    command_retries: int = 4  # resends of an unanswered COMMAND_LONG
+    stream_hz: float = 20.0  # PX4 setpoint stream (> 2 Hz required)
+    watchdog_s: float | None = 3.0  # pause the stream when the planner is silent this long
+    climb_mps: float = 2.0
+    settle_s: float = 0.0  # real vehicles: dwell after arrival before reading the senses
+    sense_timeout_s: float = 0.5
+    position_timeout_s: float = 5.0  # wait for the first position report
+    detector_component: int = DETECTOR_COMPONENT_ID
+    setpoint_frame: str = "local"  # "local" (LOCAL_NED) or "global" (ArduPilot GLOBAL_INT)
+    adjacent_only: bool = False  # refuse cells that are not the current one or a neighbour
+
+    def __post_init__(self) -> None:
+        if self.setpoint_frame not in ("local", "global"):
+            raise ValueError(f"setpoint_frame {self.setpoint_frame!r} must be local or global")
+        if not 0 < self.acceptance_frac <= 0.5:
+            raise ValueError("acceptance_frac must be in (0, 0.5]: beyond that cells overlap")
+        if self.stream_hz <= 2.0:
+            raise ValueError("stream_hz must exceed 2 Hz (PX4 offboard requirement)")
+        if self.speed_mps <= 0 or self.arrival_base_s <= 0 or self.max_retries < 0:
+            raise ValueError("speed_mps and arrival_base_s must be positive, max_retries >= 0")
+
+    def arrival_timeout_s(self, cell_m: float) -> float:
+        """How long to wait for arrival at a neighbouring cell before resending."""
+        if math.isinf(self.speed_mps):
+            return self.arrival_base_s
+        return self.arrival_base_s + self.arrival_k * cell_m / self.speed_mps
+
+
+@dataclass
+class CellOutcome:
+    """The result of one ``goto_cell``: where the vehicle is now and what it senses there."""
+
+    cell: tuple[int, int]
+    moved: bool
+    blocked: bool
+    detections: list[int] = field(default_factory=list)
+    neighbours_blocked: list[bool] = field(default_factory=lambda: [False] * N_DIRECTIONS)
+    elapsed_s: float = 0.0
+    retries: int = 0
+    reason: str = ""  # why blocked: a safety-gate reason, "vehicle_refused" or "no_progress"
+    sent: bool = False  # whether a setpoint went out
+
+
+@dataclass
+class SenseReport:
+    cell: tuple[int, int]
+    neighbours_blocked: list[bool]
+    detections: list[int]
+    position_ned: tuple[float, float, float] | None
+
+
+class Vehicle:
+    """A connected autopilot (see the module docstring for the step semantics)."""
+
+    def __init__(
+        self,
+        link: Link,
+        geo: GeoFrame,
+        safety: SafetyLimits,
+        flavour_cls: type[Flavour],
+        *,
+        settings: BridgeSettings | None = None,
+        arm: bool = False,
+        known_blocked: Iterable[tuple[int, int]] = (),
+        tlog: TlogWriter | None = None,
+        owns_tlog: bool = False,
+    ) -> None:
+        self.link = link
+        self.geo = geo
+        self.safety = safety
+        self.settings = settings or BridgeSettings()
+        self.arm = arm
+        self.tlog = tlog
+        self._owns_tlog = owns_tlog
+        if link.vehicle_sysid is None:
+            raise BridgeError("connect first: no vehicle heartbeat on this link")
+        self.sysid = link.vehicle_sysid
+        self.target_system = self.sysid
+        self.target_component = AUTOPILOT_COMPONENT_ID
+        self._t0 = time.monotonic()
+        # telemetry state
+        hb = link.vehicle_heartbeat
+        self.custom_mode: int = int(hb.custom_mode)
+        self.base_mode: int = int(hb.base_mode)
+        self.autopilot_id: int = int(hb.autopilot)
+        self.position_ned: tuple[float, float, float] | None = None
+        self._pos_count = 0
+        self.yaw_rad: float | None = None
+        self.battery_pct: int | None = None
+        self.proximity = Proximity(geo.cell_m, geo.heading_deg)
+        self._acks: dict[int, Any] = {}
+        self._blocked_events = 0
+        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=20)
+        # grid state
+        self.altitude_m: float | None = None
+        self.cell: tuple[int, int] | None = None
+        self.known_blocked: set[tuple[int, int]] = set(map(tuple, known_blocked))
+        self.sensed_blocked: set[tuple[int, int]] = set()
+        self._dets_by_cell: dict[tuple[int, int], list[int]] = {}
+        self.found: dict[int, tuple[int, int]] = {}  # patient id -> cell of first detection
+        self._in_transit = False
+        self._from_cell: tuple[int, int] | None = None
+        self._transit_dets: list[int] = []
+        # counters
+        self.setpoints_sent = 0
+        self.retries = 0
+        self.gate_refusals: dict[str, int] = {}
+        self.vehicle_refusals = 0
+        self.ignored_msgs = 0
+        self.detection_msgs = 0
+        self._dispatch = {
+            "HEARTBEAT": self._on_heartbeat,
+            "LOCAL_POSITION_NED": self._on_local_position,
+            "GLOBAL_POSITION_INT": self._on_global_position,
+            "ATTITUDE": self._on_attitude,
+            "DISTANCE_SENSOR": self._on_proximity,
+            "OBSTACLE_DISTANCE": self._on_proximity,
+            "NAMED_VALUE_INT": self._on_named_value_int,
+            "COMMAND_ACK": self._on_command_ack,
+            "STATUSTEXT": self._on_statustext,
+            "SYS_STATUS": self._on_sys_status,
+        }
+        link.on_message = self._on_message
+        self.keepalive = KeepAlive(self, rate_hz=self.settings.stream_hz,
+                                   watchdog_s=self.settings.watchdog_s)
+        self.flavour: Flavour = flavour_cls(self)
+        self.keepalive.start()
+
+    # -- properties -----------------------------------------------------------------------------
+
+    @property
+    def flavour_name(self) -> str:
+        return self.flavour.name
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & 128)
+
+    @property
+    def mode(self) -> str:
+        return self.flavour.mode_name(self.custom_mode)
+
+    @property
+    def last_heartbeat_age_s(self) -> float:
+        """Seconds since the vehicle's last heartbeat (link-loss watch, issue 5)."""
+        return time.monotonic() - self.link.last_vehicle_heartbeat
+
+    def link_ok(self) -> bool:
+        return self.last_heartbeat_age_s < self.safety.link_timeout_s
+
+    @property
+    def counters(self) -> dict[str, Any]:
+        ln = self.link
+        return {
+            "msgs_in": ln.msgs_in, "msgs_out": ln.msgs_out, "bytes_in": ln.bytes_in,
+            "bytes_out": ln.bytes_out, "bad_packets": ln.bad_packets,
+            "setpoints": self.setpoints_sent, "retries": self.retries,
+            "gate_refusals": dict(self.gate_refusals), "vehicle_refusals": self.vehicle_refusals,
+            "stream_setpoints": self.keepalive.sent_setpoints,
+            "watchdog_pauses": self.keepalive.paused_by_watchdog,
+            "ignored_msgs": self.ignored_msgs, "detection_msgs": self.detection_msgs,
+        }
+
+    def time_boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    # -- receiving ------------------------------------------------------------------------------
+
+    def _on_message(self, msg: Any) -> None:
+        if msg.get_srcSystem() != self.sysid:
+            self.ignored_msgs += 1  # another vehicle or a GCS on the same link
+            return
+        h = self._dispatch.get(msg.get_type())
+        if h is not None:
+            h(msg)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
+            self.custom_mode = int(msg.custom_mode)
+            self.base_mode = int(msg.base_mode)
+
+    def _on_local_position(self, msg: Any) -> None:
+        if self.settings.setpoint_frame == "local":
+            self.position_ned = (msg.x, msg.y, msg.z)
+            self._pos_count += 1
+
+    def _on_global_position(self, msg: Any) -> None:
+        if self.settings.setpoint_frame == "global":
+            n, e, _ = self.geo.global_to_ned(msg.lat * 1e-7, msg.lon * 1e-7)
+            self.position_ned = (n, e, -msg.relative_alt * 1e-3)
+            self._pos_count += 1
+
+    def _on_attitude(self, msg: Any) -> None:
+        self.yaw_rad = msg.yaw
+
+    def _on_proximity(self, msg: Any) -> None:
+        self.proximity.update(msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad)
+
+    def _on_named_value_int(self, msg: Any) -> None:
+        pid = parse_detection(msg, self.settings.detector_component)
+        if pid is None:
+            return
+        self.detection_msgs += 1
+        if not self._in_transit:
+            if self.cell is not None:
+                self._record_detection(self.cell, pid)
+            return
+        frm = self._from_cell
+        if frm is not None and pid in self._dets_by_cell.get(frm, ()) and (
+            self.position_ned is None
+            or self.geo.ned_to_cell(self.position_ned[0], self.position_ned[1]) == frm
+        ):
+            return  # the 2 Hz repeat from the cell being left
+        self._transit_dets.append(pid)
+
+    def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
+        lst = self._dets_by_cell.setdefault(cell, [])
+        if pid not in lst:
+            lst.append(pid)
+        self.found.setdefault(pid, cell)
+
+    def _on_command_ack(self, msg: Any) -> None:
+        self._acks[int(msg.command)] = msg
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+        self.statustexts.append((time.monotonic(), int(msg.severity), text))
+        if BLOCKED_TEXT in text.lower():
+            self._blocked_events += 1
+
+    def _on_sys_status(self, msg: Any) -> None:
+        if msg.battery_remaining >= 0:
+            self.battery_pct = int(msg.battery_remaining)
+
+    def pump(self, timeout: float = 0.0) -> int:
+        """Process what has arrived (waiting up to ``timeout`` s for something)."""
+        return len(self.link.recv_batch(timeout))
+
+    def wait_until(self, pred: Any, timeout_s: float, what: str) -> None:
+        """Pump messages until ``pred()`` holds; BridgeError naming ``what`` after timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while not pred():
+            now = time.monotonic()
+            if now >= deadline:
+                raise BridgeError(
+                    f"timed out after {timeout_s:g} s waiting for {what} on {self.link.url}"
+                    + self._recent_text_hint()
+                )
+            self.keepalive.kick()
+            self.link.recv_batch(min(deadline - now, 0.1))
+
+    def _recent_text_hint(self, window_s: float = 5.0) -> str:
+        now = time.monotonic()
+        texts = [t for (ts, _sev, t) in self.statustexts if now - ts <= window_s]
+        return f" (vehicle says: {texts[-1]})" if texts else ""
+
+    def wait_position(self) -> tuple[float, float, float]:
+        kind = "LOCAL_POSITION_NED" if self.settings.setpoint_frame == "local" else \
+            "GLOBAL_POSITION_INT"
+        self.wait_until(lambda: self.position_ned is not None, self.settings.position_timeout_s,
+                        f"a position report ({kind})")
+        assert self.position_ned is not None
+        return self.position_ned
+
+    def altitude_tolerance(self, altitude_m: float) -> float:
+        return max(0.5, 0.05 * altitude_m)
+
+    def wait_altitude(self, altitude_m: float, timeout_s: float) -> None:
+        tol = self.altitude_tolerance(altitude_m)
+        self.wait_until(
+            lambda: self.position_ned is not None
+            and abs(-self.position_ned[2] - altitude_m) <= tol,
+            timeout_s, f"the vehicle to reach {altitude_m:g} m altitude")
+
+    # -- sending --------------------------------------------------------------------------------
+
+    def send(self, msg: Any) -> None:
+        self.link.send(msg)
+
+    def command(self, command: int, *params: float) -> Any:
+        """COMMAND_LONG to the autopilot; returns the ACCEPTED COMMAND_ACK.
+
+        Unanswered: resent ``command_retries`` times ``command_timeout_s`` apart (confirmation
+        counts up, as the spec asks). IN_PROGRESS extends the wait; TEMPORARILY_REJECTED is
+        retried; DENIED, UNSUPPORTED, FAILED and CANCELLED raise BridgeError at once.
+        """
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] \
+            else str(command)
+        s = self.settings
+        last: Any = None
+        for attempt in range(s.command_retries + 1):
+            self._acks.pop(command, None)
+            self.send(self.link.mav.command_long_encode(
+                self.target_system, self.target_component, command, min(attempt, 255), *p))
+            deadline = time.monotonic() + s.command_timeout_s
+            while True:
+                ack = self._acks.pop(command, None)
+                if ack is not None:
+                    last = ack
+                    if ack.result == 0:
+                        return ack
+                    if ack.result == 5:  # IN_PROGRESS: the vehicle is working on it
+                        deadline = time.monotonic() + max(s.command_timeout_s, 5.0)
+                        continue
+                    if ack.result == 1:
+                        break  # TEMPORARILY_REJECTED: try again
+                    raise BridgeError(
+                        f"autopilot refused {name}: "
+                        f"{_RESULT_NAMES.get(ack.result, ack.result)}{self._recent_text_hint()}")
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                self.keepalive.kick()
+                self.link.recv_batch(deadline - now)
+            if last is not None and last.result == 1:
+                self.wait_quietly(0.2)
+        if last is not None:
+            raise BridgeError(f"autopilot kept rejecting {name} (TEMPORARILY_REJECTED)"
+                              + self._recent_text_hint())
+        raise BridgeError(
+            f"no COMMAND_ACK for {name} from system {self.sysid} on {self.link.url} after "
+            f"{s.command_retries + 1} tries")
+
+    def wait_quietly(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while (now := time.monotonic()) < end:
+            self.link.recv_batch(end - now)
+
+    # -- the planner's API ----------------------------------------------------------------------
+
+    def set_known_blocked(self, cells: Iterable[tuple[int, int]]) -> None:
+        """Obstacles known before flight (the mission's known map)."""
+        self.known_blocked = {tuple(c) for c in cells}  # type: ignore[misc]
+
+    def prepare(self, altitude_m: float) -> None:
+        """Bring the vehicle to a flyable state at ``altitude_m`` and centre it on its cell."""
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise BridgeError(f"flight altitude {altitude_m!r} must be a positive number")
+        if altitude_m > self.safety.max_alt_m:
+            raise BridgeError(f"flight altitude {altitude_m:g} m is above the mission's "
+                              f"maximum of {self.safety.max_alt_m:g} m")
+        self.altitude_m = float(altitude_m)
+        self.keepalive.kick()
+        self.flavour.prepare(self.altitude_m, self.arm)
+        assert self.position_ned is not None
+        n, e, _ = self.position_ned
+        cell = self.geo.ned_to_cell(n, e)
+        if not self.geo.in_grid(*cell):
+            raise BridgeError(
+                f"the vehicle is {n:.1f} m north, {e:.1f} m east of the mission origin, outside "
+                f"the {self.geo.width}x{self.geo.height} grid; fly it into the area first")
+        self.cell = cell
+        # centre on the cell: the arrival also makes the vehicle report its senses there
+        self._fly(cell, from_cell=cell)
+
+    def goto_cell(self, x: int, y: int) -> CellOutcome:
+        """One grid step (see the module docstring)."""
+        t0 = time.perf_counter()
+        if self.cell is None or self.altitude_m is None:
+            raise BridgeError("call prepare() before goto_cell()")
+        self.keepalive.kick()
+        self.link.recv_batch(0.0)
+        cur = self.cell
+        gate = check_setpoint(self.geo, self.safety, x, y, self.altitude_m, self.known_blocked,
+                              self.sensed_blocked, cur, self.settings.adjacent_only)
+        if not gate.allowed:
+            self.gate_refusals[gate.reason] = self.gate_refusals.get(gate.reason, 0) + 1
+            return CellOutcome(cur, False, True, [], self._neighbours(cur),
+                               time.perf_counter() - t0, 0, gate.reason, False)
+        out = self._fly((int(x), int(y)), from_cell=cur)
+        out.elapsed_s = time.perf_counter() - t0
+        return out
+
+    def _fly(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
+        s = self.settings
+        assert self.altitude_m is not None
+        n, e, d = self.geo.cell_to_ned(target[0], target[1], self.altitude_m)
+        yaw = self.geo.yaw_rad
+        radius2 = (s.acceptance_frac * self.geo.cell_m) ** 2
+        timeout = s.arrival_timeout_s(self.geo.cell_m)
+        self._in_transit, self._from_cell, self._transit_dets = True, from_cell, []
+        retries = 0
+        blocked_before = self._blocked_events
+        pos_before = self._pos_count
+        recv = self.link.recv_batch
+        t_send = time.monotonic()
+        self.flavour.send_setpoint(n, e, d, yaw)
+        self.setpoints_sent += 1
+        deadline = t_send + timeout
+        arrived = refused = False
+        try:
+            while True:
+                p = self.position_ned
+                if self._pos_count != pos_before and p is not None and \
+                        (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2:
+                    arrived = True
+                    break
+                if self._blocked_events != blocked_before:
+                    refused = True
+                    break
+                now = time.monotonic()
+                if now >= deadline:
+                    if retries >= s.max_retries:
+                        break
+                    retries += 1
+                    self.retries += 1
+                    self.keepalive.kick()
+                    self.flavour.send_setpoint(n, e, d, yaw)
+                    self.setpoints_sent += 1
+                    deadline = now + timeout
+                    continue
+                recv(deadline - now)
+        finally:
+            self._in_transit = False
+        if refused:
+            self.vehicle_refusals += 1
+            self.sensed_blocked.add(target)
+            return self._stay(from_cell, retries, "vehicle_refused")
+        if not arrived:
+            p = self.position_ned
+            if p is None or self._pos_count == pos_before:
+                raise LinkLost(
+                    f"no position from the vehicle on {self.link.url} for "
+                    f"{timeout * (retries + 1):.1f} s while flying to cell {target}")
+            where = self.geo.ned_to_cell(p[0], p[1])
+            if where == from_cell and where != target:
+                return self._stay(from_cell, retries, "no_progress")
+            if where != target:
+                raise BridgeError(
+                    f"the vehicle did not reach cell {target} after {retries} resends; it is "
+                    f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)")
+        # arrived: settle and take the senses of the new cell
+        since = t_send
+        if s.settle_s > 0:
+            t_arr = time.monotonic()
+            self.wait_quietly(s.settle_s)
+            since = t_arr
+        if self.proximity.stale(since):
+            end = time.monotonic() + s.sense_timeout_s
+            while self.proximity.stale(since) and (now := time.monotonic()) < end:
+                recv(end - now)
+        self.cell = target
+        for pid in self._transit_dets:
+            self._record_detection(target, pid)
+        self._transit_dets = []
+        fresh = [self.proximity.stamp[a] >= since for a in range(N_DIRECTIONS)]
+        for a in range(N_DIRECTIONS):
+            if fresh[a]:
+                c = neighbour_cell(target[0], target[1], a)
+                if self.proximity.blocked[a]:
+                    self.sensed_blocked.add(c)
+                else:
+                    self.sensed_blocked.discard(c)  # dynamic obstacles move away too
+        return CellOutcome(target, target != from_cell, False,
+                           list(self._dets_by_cell.get(target, ())), self._neighbours(target),
+                           0.0, retries, "", True)
+
+    def _stay(self, cell: tuple[int, int], retries: int, reason: str) -> CellOutcome:
+        for pid in self._transit_dets:
+            self._record_detection(cell, pid)
+        self._transit_dets = []
+        return CellOutcome(cell, False, True, [], self._neighbours(cell), 0.0, retries, reason,
+                           True)
+
+    def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
+        out = []
+        for a in range(N_DIRECTIONS):
+            c = neighbour_cell(cell[0], cell[1], a)
+            out.append(not self.geo.in_grid(*c) or c in self.known_blocked
+                       or c in self.sensed_blocked)
+        return out
+
+    def sense(self) -> SenseReport:
+        """Current cell, blocked neighbours and the patients detected there so far."""
+        if self.cell is None:
+            raise BridgeError("call prepare() before sense()")
+        self.keepalive.kick()
+        self.link.recv_batch(0.0)
+        return SenseReport(self.cell, self._neighbours(self.cell),
+                           list(self._dets_by_cell.get(self.cell, ())), self.position_ned)
+
+    def finish(self, action: str = "rtl") -> None:
+        """End the flight: ``rtl`` or ``land`` (``hold`` also accepted)."""
+        act = action.strip().lower()
+        if act not in ("rtl", "land", "hold"):
+            raise BridgeError(f"finish action {action!r} must be rtl or land")
+        self.keepalive.kick()
+        self.flavour.finish(act)
+
+    def close(self) -> None:
+        """Stop the background sender and close the link and the log."""
+        self.keepalive.stop()
+        self.flavour.close()
+        self.link.close()
+        if self._owns_tlog and self.tlog is not None:
+            self.tlog.close()
+
+    def __enter__(self) -> Vehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def signing_key_from(secret: bytes | str) -> bytes:
+    """A 32-byte key as is, or MAVProxy's convention for a passphrase: sha256(passphrase)."""
+    if isinstance(secret, bytes | bytearray) and len(secret) == 32:
+        return bytes(secret)
+    raw = secret.encode("utf-8") if isinstance(secret, str) else bytes(secret)
+    return hashlib.sha256(raw).digest()
+
+
+def connect_vehicle(
+    url: str,
+    geo: GeoFrame,
+    safety: SafetyLimits | None = None,
+    flavour: str | None = None,
+    tlog: str | os.PathLike[str] | TlogWriter | None = None,
+    heartbeat_timeout_s: float = 10.0,
+    arm: bool = False,
+    signing_key: bytes | str | None = None,
+    *,
+    settings: BridgeSettings | None = None,
+    known_blocked: Iterable[tuple[int, int]] = (),
+    sysid: int | None = None,
+) -> Vehicle:
+    """Open ``url``, wait for an autopilot heartbeat, pick its flavour, return a Vehicle.
+
+    ``flavour`` None = from the heartbeat's autopilot field (12 PX4, 3 ArduPilot); ``tlog`` a
+    path (created, owned and closed by the vehicle) or an open TlogWriter; ``arm`` lets
+    ``prepare()`` arm the vehicle (otherwise a disarmed vehicle is an error); ``signing_key``
+    turns on MAVLink 2 signing (32 bytes, or a passphrase hashed as MAVProxy does); ``sysid``
+    picks one vehicle on a shared link.
+    """
+    if isinstance(tlog, TlogWriter) or tlog is None:
+        writer, owns = tlog, False
+    else:
+        writer, owns = TlogWriter(tlog), True
+    link: Link | None = None
+    try:
+        link = Link(url, tlog=writer)
+        if signing_key is not None:
+            link.setup_signing(signing_key_from(signing_key))
+        hb = link.wait_heartbeat(heartbeat_timeout_s, sysid)
+        cls = flavour_class(flavour, int(hb.autopilot))
+        return Vehicle(link, geo, safety or SafetyLimits(), cls, settings=settings, arm=arm,
+                       known_blocked=known_blocked, tlog=writer, owns_tlog=owns)
+    except BaseException:
+        if link is not None:
+            link.close()
+        if owns and writer is not None:
+            writer.close()
+        raise
