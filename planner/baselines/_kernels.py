@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sim.kernels import move, move_obstacles
+from sim.kernels import EV_FOUND, MISSION, step_world
 from sim.rng import randint, uniform
 
 # Searcher kinds.
@@ -654,7 +654,7 @@ def run_loop(
     path: np.ndarray,
 ) -> tuple[int, int, int, int, int, int]:
     """The search, compiled: the same order of events as the step-by-step driver in
-    :mod:`planner.baselines.search` (decide, move, obstacles move, patient check, sense).
+    :mod:`planner.baselines.search` (decide, ``sim.kernels.step_world``, sense).
     Returns ``(steps_to_first, found, steps_to_all, bumps, steps, forced_bumps)``; ``path``
     (length ``budget + 1`` or 0) receives the cells from the start on."""
     nb = np.empty(4, dtype=np.uint8)
@@ -682,23 +682,39 @@ def run_loop(
     fold_observation(known, last_seen, visits, s, nb, 0, w, h)
     for t in range(1, budget + 1):
         a = decide(
-            kind, s, w, h, t - 1, known, last_seen, visits, state, fp, plan, qa, qb, qc, bel,
-            rng, obst, patients, found,
+            kind,
+            s,
+            w,
+            h,
+            t - 1,
+            known,
+            last_seen,
+            visits,
+            state,
+            fp,
+            plan,
+            qa,
+            qb,
+            qc,
+            bel,
+            rng,
+            obst,
+            patients,
+            found,
         )
-        s2 = move(s, a, w, h, obst)
+        # The learners' world step (mission protocol: each patient found once).
+        s2, s_now, _r, ev = step_world(
+            s, a, start, w, h, obst, patient_of, found, MISSION, dyn_pos, no_go, move_prob, rng_obst
+        )
         steps = t
         if s2 == s:
             bumps += 1
             if nb[0] and nb[1] and nb[2] and nb[3]:
                 forced += 1
-        s = s2
-        if dyn_pos.shape[0] > 0:
-            move_obstacles(obst, dyn_pos, no_go, s, move_prob, w, h, rng_obst)
+        s = s_now
         if record:
             path[t] = s
-        p = patient_of[s]
-        if p >= 0 and not found[p]:
-            found[p] = 1
+        if ev & EV_FOUND:
             n_found += 1
             if n_found == 1:
                 first_t = t

@@ -1,10 +1,11 @@
 """The common driver: one searcher, one map, one unknown-map search, scored like the learners.
 
 Order of events in a step (the same as the learners' environment, ``sim.kernels``): the searcher
-decides from what it sensed, the drone moves by ``sim.kernels.move`` (a move into an obstacle or
-off the grid is a bump: it stays, and the step counts), dynamic obstacles move by
-``sim.kernels.move_obstacles``, a patient in the drone's cell is found (once each: the ``mission``
-protocol), then the drone senses its 4 neighbours: that is the next observation. So sensing is
+decides from what it sensed; ``sim.kernels.step_world`` (the learners' one step order, ``mission``
+protocol) moves the drone by ``sim.kernels.move`` (a move into an obstacle or off the grid is a
+bump: it stays, and the step counts), finds a patient in the reached cell (once each), and moves
+the dynamic obstacles by ``sim.kernels.move_obstacles``; then the drone senses its 4 neighbours:
+that is the next observation. So sensing is
 fresh at every decision, while anything seen farther back may be stale.
 
 Scores: ``steps_to_first`` is the number of steps (actions) taken when the first patient is
@@ -26,7 +27,7 @@ import numpy as np
 from planner.baselines import _kernels as K
 from planner.baselines.searchers import Knowledge, Observation, Searcher
 from sim.grid import GridMap
-from sim.kernels import move, move_obstacles, world_arrays
+from sim.kernels import EV_FOUND, MISSION, step_world, world_arrays
 from sim.rng import randint, spawn
 
 STREAM_SEARCHER = 2
@@ -90,16 +91,43 @@ def run_search(
     if use_compiled:
         path = np.zeros(budget + 1 if record_path else 0, dtype=np.int64)
         first, n_found, all_t, bumps, steps, forced = K.run_loop(
-            searcher.kind, w, h, s0, int(budget), world["obst"], world["dyn_pos"],
-            world["no_go"], float(m.move_prob), world["patient_of"],
-            np.asarray(m.patients, dtype=np.int64), world["found"], searcher.known,
-            searcher.last_seen, searcher.visits, searcher.state, searcher.fp, searcher.plan,
-            searcher.qa, searcher.qb, searcher.qc, searcher.bel, searcher.rng, rng_obst, path,
+            searcher.kind,
+            w,
+            h,
+            s0,
+            int(budget),
+            world["obst"],
+            world["dyn_pos"],
+            world["no_go"],
+            float(m.move_prob),
+            world["patient_of"],
+            np.asarray(m.patients, dtype=np.int64),
+            world["found"],
+            searcher.known,
+            searcher.last_seen,
+            searcher.visits,
+            searcher.state,
+            searcher.fp,
+            searcher.plan,
+            searcher.qa,
+            searcher.qb,
+            searcher.qc,
+            searcher.bel,
+            searcher.rng,
+            rng_obst,
+            path,
         )
         if record_path:
             path = path[: steps + 1].copy()
         return SearchResult(
-            int(first), int(n_found), int(all_t), int(bumps), int(steps), P, s0, int(forced),
+            int(first),
+            int(n_found),
+            int(all_t),
+            int(bumps),
+            int(steps),
+            P,
+            s0,
+            int(forced),
             path if record_path else None,
         )
     return _run_python(searcher, m, budget, s0, world, rng_obst, record_path)
@@ -150,23 +178,32 @@ def _run_python(
             a = int(searcher.act(obs))
             if not 0 <= a < 4:
                 raise ValueError(f"{searcher!r} returned action {a}; actions are 0..3")
-            s2 = int(move(s, a, w, h, obst))
+            s2, s_now, _r, ev = step_world(
+                s,
+                a,
+                s0,
+                w,
+                h,
+                obst,
+                patient_of,
+                found,
+                MISSION,
+                dyn_pos,
+                no_go,
+                float(m.move_prob),
+                rng_obst,
+            )
             steps = t
-            bumped = s2 == s
+            bumped = int(s2) == s
             if bumped:
                 bumps += 1
                 if nb.all():
                     forced += 1
-            s = s2
-            if dyn_pos.shape[0] > 0:
-                move_obstacles(obst, dyn_pos, no_go, s, float(m.move_prob), w, h, rng_obst)
+            s = int(s_now)
             path.append(s)
-            p = patient_of[s]
-            hit = False
-            if p >= 0 and not found[p]:
-                found[p] = 1
+            hit = bool(ev & EV_FOUND)
+            if hit:
                 n_found += 1
-                hit = True
                 if n_found == 1:
                     first_t = t
                 if n_found == P:
@@ -174,6 +211,13 @@ def _run_python(
                     break
             K.sense(obst, s, w, h, nb)
     return SearchResult(
-        first_t, n_found, all_t, bumps, steps, P, s0, forced,
+        first_t,
+        n_found,
+        all_t,
+        bumps,
+        steps,
+        P,
+        s0,
+        forced,
         np.array(path, dtype=np.int64) if record_path else None,
     )

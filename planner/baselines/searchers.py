@@ -112,16 +112,38 @@ class Searcher:
         """Fold the observation into the knowledge and decide the next action."""
         nb = np.array(obs.neighbours_blocked, dtype=np.uint8)
         K.fold_observation(
-            self.known, self.last_seen, self.visits, obs.cell, nb, obs.step, self.width,
+            self.known,
+            self.last_seen,
+            self.visits,
+            obs.cell,
+            nb,
+            obs.step,
+            self.width,
             self.height,
         )
         truth = self._no_truth if obs.obstacles is None else obs.obstacles
         found = self._no_found if obs.found is None else obs.found
         return int(
             K.decide(
-                self.kind, obs.cell, self.width, self.height, obs.step, self.known,
-                self.last_seen, self.visits, self.state, self.fp, self.plan, self.qa, self.qb,
-                self.qc, self.bel, self.rng, truth, self.patients, found,
+                self.kind,
+                obs.cell,
+                self.width,
+                self.height,
+                obs.step,
+                self.known,
+                self.last_seen,
+                self.visits,
+                self.state,
+                self.fp,
+                self.plan,
+                self.qa,
+                self.qb,
+                self.qc,
+                self.bel,
+                self.rng,
+                truth,
+                self.patients,
+                found,
             )
         )
 

@@ -86,7 +86,10 @@ def classical_table(
         for i, (m, rs) in enumerate(zip(maps, seeds, strict=True)):
             r = run_search(searcher, m, budget=budget, seed=rs)
             first[i], found[i], allt[i], bumps[i] = (
-                r.steps_to_first, r.found, r.steps_to_all, r.bumps,
+                r.steps_to_first,
+                r.found,
+                r.steps_to_all,
+                r.bumps,
             )
             npat[i] = r.n_patients
             if progress is not None:
