@@ -1,0 +1,281 @@
+"""The mock's UDP side: a socket loop around :class:`sim.sitl.autopilot.Autopilot`.
+
+Addressing works like ArduPilot SITL's ``udpin``: the mock binds a local port and answers
+whoever talks to it (every peer heard from in the last ``peer_timeout_s``; clients connect with
+``udpout:HOST:PORT``, MAVSDK with ``udpout://HOST:PORT``). ``out`` adds fixed ``udpout``
+destinations, so a ground station listening on 14550 sees the vehicle without sending first.
+Acks, parameters and requested messages go to the requester; heartbeats, streams and arrival
+messages go to every peer.
+
+The send path is a :class:`Link`: frames queued by the autopilot are grouped into datagrams per
+destination (in order, at most ``max_datagram`` bytes each) and handed to ``Link.send``. Fault
+injection (loss, latency, duplication, reordering, link drops) replaces the link with one that
+filters, delays or repeats datagrams; ``Link.poll`` is called every loop turn for the delayed
+ones. ``rx_filter`` does the same on the receive side.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import socket
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from sim.grid import GridMap
+from sim.sitl.autopilot import Autopilot, Counters
+
+Addr = tuple[str, int]
+
+
+def parse_address(text: str, default_host: str = "127.0.0.1") -> Addr:
+    """``HOST:PORT``, ``:PORT``, ``PORT`` or with a ``udpin:``/``udpout:``/``udp:`` prefix."""
+    t = text.strip()
+    for pre in ("udpin:", "udpout:", "udp:", "udpin://", "udpout://", "udp://"):
+        if t.startswith(pre):
+            t = t[len(pre):].lstrip("/")
+            break
+    host, sep, port = t.rpartition(":")
+    if not sep:
+        host, port = "", t
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"bad UDP address {text!r}: expected HOST:PORT") from None
+    if not 0 <= p <= 65535:
+        raise ValueError(f"bad UDP port in {text!r}")
+    return (host or default_host, p)
+
+
+class Link:
+    """Sends datagrams. Subclass to inject faults (see the module docstring)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.datagrams = 0
+
+    def send(self, data: bytes, addr: Addr, now: float) -> None:
+        try:
+            self.sock.sendto(data, addr)
+            self.datagrams += 1
+        except OSError:  # peer gone (ICMP unreachable on loopback): nothing to do
+            pass
+
+    def poll(self, now: float) -> None:
+        """Release anything held back (delayed datagrams); the plain link holds nothing."""
+
+    def next_deadline(self) -> float:
+        return float("inf")
+
+
+class MockAutopilot:
+    """The grid SITL mock autopilot.
+
+    ``MockAutopilot(gridmap, geo, flavour="px4", instant=True, speed_mps=5.0, seed=0, sysid=1)``
+    then ``port = mock.start_in_thread()`` (or ``serve()`` + ``run()``, or
+    ``start_in_process()``), connect a client to ``mock.url``, and ``mock.stop()``. ``geo`` is a
+    :class:`bridge.geo.GeoFrame` (or anything with its methods). Extra keyword options go to
+    :class:`sim.sitl.autopilot.Autopilot` (``start``, ``telemetry_hz``, ``sense_hz``,
+    ``climb_mps``).
+    """
+
+    def __init__(
+        self,
+        gridmap: GridMap,
+        geo: Any,
+        flavour: str = "px4",
+        instant: bool = True,
+        speed_mps: float = 5.0,
+        seed: int = 0,
+        sysid: int = 1,
+        peer_timeout_s: float = 10.0,
+        max_datagram: int = 1400,
+        **options: Any,
+    ) -> None:
+        self._ctor = dict(gridmap=gridmap, geo=geo, flavour=flavour, instant=instant,
+                          speed_mps=speed_mps, seed=seed, sysid=sysid,
+                          peer_timeout_s=peer_timeout_s, max_datagram=max_datagram, **options)
+        self.autopilot = Autopilot(gridmap, geo, flavour=flavour, instant=instant,
+                                   speed_mps=speed_mps, seed=seed, sysid=sysid, **options)
+        self.peer_timeout_s = peer_timeout_s
+        self.max_datagram = max_datagram
+        self.sock: socket.socket | None = None
+        self.link: Link | None = None
+        self.rx_filter: Callable[[bytes, Addr, float], bytes | None] | None = None
+        self.out_addrs: list[Addr] = []
+        self.peers: dict[Addr, float] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._proc: Any = None
+        self.port = 0
+        self.host = "127.0.0.1"
+
+    # ------------------------------------------------------------------------------ setup
+
+    @property
+    def counters(self) -> Counters:
+        return self.autopilot.counters
+
+    @property
+    def url(self) -> str:
+        """The pymavlink connection string for a client of this mock."""
+        return f"udpout:{self.host}:{self.port}"
+
+    def serve(self, bind: str = "127.0.0.1:0", out: list[str] | None = None) -> int:
+        """Bind the socket (``udpin``-style); returns the port. ``out``: ``udpout`` targets."""
+        host, port = parse_address(bind)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            s.close()
+            raise OSError(f"cannot bind the mock to {host}:{port}: {exc.strerror}") from exc
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock = s
+        self.link = Link(s)
+        self.host, self.port = s.getsockname()[0], s.getsockname()[1]
+        self.out_addrs = [parse_address(o) for o in (out or [])]
+        return self.port
+
+    def run(self, duration_s: float | None = None) -> None:
+        """The loop: receive, tick when due, send. Returns on :meth:`stop` (or after
+        ``duration_s``)."""
+        if self.sock is None:
+            self.serve()
+        sock = self.sock
+        assert sock is not None and self.link is not None
+        ap = self.autopilot
+        link = self.link
+        clock = ap.clock
+        recv = sock.recvfrom
+        stop = self._stop
+        end = float("inf") if duration_s is None else clock() + duration_s
+        deadline = clock()
+        peers = self.peers
+        while not stop.is_set():
+            now = clock()
+            if now >= end:
+                break
+            wait = min(deadline, link.next_deadline()) - now
+            sock.settimeout(min(max(wait, 0.0), 0.05))  # bounded so stop() is prompt
+            try:
+                data, addr = recv(65535)
+            except (TimeoutError, BlockingIOError):
+                data = None
+            except OSError:
+                if stop.is_set():
+                    break
+                continue  # e.g. ICMP port unreachable from a vanished peer
+            now = clock()
+            if data is not None:
+                if self.rx_filter is not None:
+                    data = self.rx_filter(data, addr, now)
+                if data:
+                    peers[addr] = now
+                    ap.receive(data, addr, now)
+            if now >= deadline:
+                ap.tick(now)
+            if ap.outbox:
+                self._flush(now)
+            deadline = ap.next_deadline()
+            link.poll(now)
+
+    def _destinations(self, now: float) -> list[Addr]:
+        peers = self.peers
+        if len(peers) > 1 or (peers and now - next(iter(peers.values())) > self.peer_timeout_s):
+            for a, t in list(peers.items()):
+                if now - t > self.peer_timeout_s:
+                    del peers[a]
+        if not self.out_addrs:
+            return list(peers)
+        return list(dict.fromkeys([*self.out_addrs, *peers]))
+
+    def _flush(self, now: float) -> None:
+        """Send the outbox: runs of frames for the same destination become datagrams."""
+        ap = self.autopilot
+        box = ap.outbox
+        ap.outbox = []
+        ap.counters.tx_frames += len(box)
+        link = self.link
+        assert link is not None
+        everyone = self._destinations(now)
+        limit = self.max_datagram
+        i, n = 0, len(box)
+        while i < n:
+            dest = box[i][1]
+            j = i
+            size = 0
+            parts = []
+            while j < n and box[j][1] == dest and (size + len(box[j][0]) <= limit or not parts):
+                parts.append(box[j][0])
+                size += len(box[j][0])
+                j += 1
+            data = b"".join(parts)
+            if dest is None:
+                for a in everyone:
+                    link.send(data, a, now)
+            else:
+                link.send(data, dest, now)
+            i = j
+
+    # ------------------------------------------------------------------------------ lifecycle
+
+    def start_in_thread(self, bind: str = "127.0.0.1:0", out: list[str] | None = None) -> int:
+        """Bind and run the loop in a daemon thread; returns the port."""
+        port = self.serve(bind, out) if self.sock is None else self.port
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name="sitl-mock", daemon=True)
+        self._thread.start()
+        return port
+
+    def start_in_process(self, bind: str = "127.0.0.1:0", out: list[str] | None = None) -> int:
+        """Run a copy of this mock in a child process (its own GIL: the realistic setup for
+        speed measurements); returns the port. Counters stay in the child."""
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_child_main, args=(self._ctor, bind, out, child), daemon=True,
+                           name="sitl-mock")
+        proc.start()
+        child.close()
+        if not parent.poll(30.0):
+            proc.terminate()
+            raise RuntimeError("the mock child process did not start")
+        msg = parent.recv()
+        if isinstance(msg, str):
+            proc.join(1.0)
+            raise OSError(msg)
+        self._proc = proc
+        self._pipe = parent
+        self.host, self.port = msg
+        return self.port
+
+    def stop(self) -> None:
+        """Stop the loop (thread or child process) and close the socket."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+            self._thread = None
+        if self._proc is not None:
+            self._proc.terminate()
+            self._proc.join(2.0)
+            self._proc = None
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    def __enter__(self) -> MockAutopilot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _child_main(ctor: dict[str, Any], bind: str, out: list[str] | None, pipe: Any) -> None:
+    try:
+        mock = MockAutopilot(**ctor)
+        mock.serve(bind, out)
+    except Exception as exc:  # report to the parent instead of dying silently
+        pipe.send(str(exc))
+        return
+    pipe.send((mock.host, mock.port))
+    mock.run()
