@@ -1,0 +1,294 @@
+"""Vehicle logic against a tiny in-process fake autopilot (the real mock is sim/sitl; see
+test_bridge_mock.py): bring-up per flavour, steps, bumps without traffic, refusals, detections,
+retries, the PX4 stream and its watchdog, finish, counters and the .tlog."""
+
+import math
+import socket
+import threading
+import time
+
+import pytest
+
+from bridge import BridgeError, BridgeSettings, GeoFrame, SafetyLimits, connect_vehicle, read_tlog
+from bridge.mavlink import mavlink
+
+CELL = 10.0
+GEO = GeoFrame(45.0, 7.0, 100.0, CELL, 6, 5)
+PX4_OFFBOARD = 6 << 16
+PX4_RTL = (4 << 16) | (5 << 24)
+
+
+class _Null:
+    def write(self, b):
+        pass
+
+
+class FakeAutopilot(threading.Thread):
+    """Instant grid vehicle: follows setpoints in its setpoint mode, refuses obstacles with
+    STATUSTEXT "target blocked", reports senses then position at arrival (INTERFACES.md)."""
+
+    def __init__(self, port, flavour, obstacles=(), patients=None, drop_setpoints=0):
+        super().__init__(daemon=True)
+        self.port, self.flavour = port, flavour
+        self.obstacles = set(obstacles)
+        self.patients = patients or {}
+        self.drop_setpoints = drop_setpoints
+        self.mav = mavlink.MAVLink(_Null(), srcSystem=1, srcComponent=1)
+        self.det = mavlink.MAVLink(_Null(), srcSystem=1, srcComponent=191)
+        self.parser = mavlink.MAVLink(None)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(0.05)
+        self.armed = False
+        self.mode = 0 if flavour == "ardupilot" else (4 << 16) | (3 << 24)
+        self.pos = [0.0, 0.0, 0.0]
+        self.stop_evt = threading.Event()
+        self.setpoints = 0
+        self.commands = []
+
+    def send(self, msg, mav=None):
+        mav = mav or self.mav
+        self.sock.sendto(msg.pack(mav), ("127.0.0.1", self.port))
+
+    def heartbeat(self):
+        ap = 12 if self.flavour == "px4" else 3
+        self.send(self.mav.heartbeat_encode(2, ap, 1 | (128 if self.armed else 0), self.mode, 4))
+
+    def position(self):
+        self.send(self.mav.local_position_ned_encode(0, *self.pos, 0, 0, 0))
+
+    def senses(self):
+        x, y = GEO.ned_to_cell(self.pos[0], self.pos[1])
+        dirs = ((0, (0, 1)), (2, (1, 0)), (4, (0, -1)), (6, (-1, 0)))
+        for sid, (orient, (dx, dy)) in enumerate(dirs):
+            c = (x + dx, y + dy)
+            blocked = c in self.obstacles or not GEO.in_grid(*c)
+            d = int(50 * CELL) if blocked else int(150 * CELL)
+            self.send(self.mav.distance_sensor_encode(0, 10, int(150 * CELL), d, 0, sid, orient, 0))
+        pid = self.patients.get((x, y))
+        if pid is not None:
+            self.send(self.det.named_value_int_encode(0, b"PATIENT", pid), self.det)
+
+    def ack(self, cmd, result=0):
+        self.send(self.mav.command_ack_encode(cmd, result, 0, 0, 255, 190))
+
+    def on(self, m):
+        t = m.get_type()
+        if t == "COMMAND_LONG":
+            self.commands.append(m.command)
+            if m.command == 176:  # DO_SET_MODE
+                self.mode = int(m.param2) if self.flavour == "ardupilot" else \
+                    (int(m.param2) << 16) | (int(m.param3) << 24)
+                self.ack(176)
+            elif m.command == 400:
+                self.armed = m.param1 == 1
+                self.ack(400)
+            elif m.command == 22:
+                ok = self.flavour == "ardupilot" and self.mode == 4 and self.armed
+                self.ack(22, 0 if ok else 2)
+                if ok:
+                    self.pos[2] = -m.param7
+                    self.position()
+            else:
+                self.ack(m.command, 3)
+            self.heartbeat()
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            self.setpoints += 1
+            following = (self.mode == 4) if self.flavour == "ardupilot" else \
+                (self.mode == PX4_OFFBOARD)
+            if not following:
+                return
+            if self.drop_setpoints > 0:
+                self.drop_setpoints -= 1
+                return
+            c = GEO.ned_to_cell(m.x, m.y)
+            if c in self.obstacles or not GEO.in_grid(*c):
+                self.send(self.mav.statustext_encode(4, b"target blocked"))
+                self.position()
+                return
+            if self.flavour == "px4" and not self.armed:
+                return
+            self.pos = [m.x, m.y, m.z]
+            self.senses()
+            self.position()
+
+    def run(self):
+        last_hb = 0.0
+        self.heartbeat()
+        while not self.stop_evt.is_set():
+            if time.monotonic() - last_hb > 0.2:
+                self.heartbeat()
+                self.position()
+                last_hb = time.monotonic()
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                continue
+            for m in self.parser.parse_buffer(data) or []:
+                self.on(m)
+
+    def stop(self):
+        self.stop_evt.set()
+        self.join()
+        self.sock.close()
+
+
+def free_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, max_retries=2,
+                      command_timeout_s=0.3)
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def flight(request, tmp_path):
+    port = free_port()
+    ap = FakeAutopilot(port, request.param, obstacles={(2, 1)}, patients={(1, 2): 5})
+    ap.start()
+    log = tmp_path / "f.tlog"
+    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, SafetyLimits(max_alt_m=60.0),
+                        tlog=log, heartbeat_timeout_s=3.0, arm=True, settings=FAST,
+                        known_blocked={(0, 2)})
+    yield v, ap, log
+    v.close()
+    ap.stop()
+
+
+def test_flight(flight):
+    v, ap, log = flight
+    assert v.flavour_name == ap.flavour
+    v.prepare(20.0)
+    assert v.armed and v.cell == (0, 0)
+    assert v.mode == ("OFFBOARD" if ap.flavour == "px4" else "GUIDED")
+    assert ap.pos[2] == pytest.approx(-20.0)
+    # a free neighbour
+    o = v.goto_cell(1, 0)
+    assert o.moved and not o.blocked and o.cell == (1, 0) and o.sent and o.retries == 0
+    assert o.neighbours_blocked == [False, True, False, False]  # (1,1) free, (1,-1) off grid
+    # known blocked: a bump without traffic
+    v.goto_cell(0, 0)
+    out_before = v.link.msgs_out - v.keepalive.sent_setpoints
+    o = v.goto_cell(0, 1)
+    assert o.moved
+    o = v.goto_cell(0, 2)
+    assert o.blocked and not o.moved and not o.sent and o.reason == "known_blocked"
+    assert o.cell == (0, 1)
+    # sensed blocked at (1,1): (2,1) is an obstacle, seen by the right-hand sensor
+    o = v.goto_cell(1, 1)
+    assert o.moved and o.neighbours_blocked[3]
+    o = v.goto_cell(2, 1)
+    assert o.blocked and not o.sent and o.reason == "sensed_blocked"
+    # a patient
+    o = v.goto_cell(1, 2)
+    assert o.moved and o.detections == [5]
+    assert v.found == {5: (1, 2)}
+    assert v.sense().detections == [5] and v.sense().cell == (1, 2)
+    o = v.goto_cell(2, 2)
+    assert o.detections == []
+    # off the grid: gate, no traffic
+    o = v.goto_cell(2, 5)
+    assert o.reason == "off_grid" and not o.sent
+    assert v.gate_refusals == {"known_blocked": 1, "sensed_blocked": 1, "off_grid": 1}
+    assert v.link.msgs_out - v.keepalive.sent_setpoints >= out_before
+    v.finish("rtl")
+    assert v.mode == "RTL"
+    c = v.counters
+    assert c["msgs_in"] > 0 and c["setpoints"] >= 6 and c["retries"] == 0
+    v.close()
+    recs = list(read_tlog(log))
+    kinds_out = {r.msg.get_type() for r in recs if r.direction == "out"}
+    kinds_in = {r.msg.get_type() for r in recs if r.direction == "in"}
+    assert {"HEARTBEAT", "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds_out
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "DISTANCE_SENSOR", "NAMED_VALUE_INT",
+            "COMMAND_ACK"} <= kinds_in
+    sp = [r.msg for r in recs if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert {m.type_mask for m in sp} == {0x9F8 if ap.flavour == "px4" else 0xDF8}
+    assert {m.coordinate_frame for m in sp} == {1}
+
+
+def test_vehicle_refusal_is_a_bump(flight):
+    v, ap, _ = flight
+    v.prepare(20.0)
+    ap.obstacles.add((0, 1))  # an obstacle the bridge has not sensed yet (it moved in)
+    o = v.goto_cell(0, 1)
+    assert o.blocked and not o.moved and o.sent and o.reason == "vehicle_refused"
+    assert (0, 1) in v.sensed_blocked and v.vehicle_refusals == 1
+
+
+def test_retry_on_lost_setpoint(flight):
+    v, ap, _ = flight
+    v.prepare(20.0)
+    ap.drop_setpoints = 1
+    t = time.monotonic()
+    o = v.goto_cell(1, 0)
+    took = time.monotonic() - t
+    if ap.flavour == "px4":  # the 20 Hz stream re-sends the target before any timeout
+        assert o.moved and o.retries == 0 and took < FAST.arrival_base_s
+    else:
+        assert o.moved and o.retries == 1 and v.retries == 1
+        assert took >= FAST.arrival_base_s * 0.9
+
+
+def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):
+    port = free_port()
+    ap = FakeAutopilot(port, "px4")
+    ap.start()
+    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3)
+    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, tlog=tmp_path / "p.tlog",
+                        heartbeat_timeout_s=3.0, arm=True, settings=s)
+    try:
+        v.prepare(15.0)
+        v.goto_cell(1, 0)
+        n0 = v.keepalive.sent_setpoints
+        time.sleep(0.2)
+        assert v.keepalive.sent_setpoints > n0  # streaming while the planner is healthy
+        time.sleep(0.5)
+        n1 = v.keepalive.sent_setpoints
+        time.sleep(0.3)
+        assert v.keepalive.sent_setpoints == n1  # planner silent: stream paused
+        assert v.keepalive.paused_by_watchdog > 0
+    finally:
+        v.close()
+        ap.stop()
+    recs = list(read_tlog(tmp_path / "p.tlog"))
+    first_mode_cmd = next(i for i, r in enumerate(recs)
+                          if r.msg.get_type() == "COMMAND_LONG" and r.msg.command == 176)
+    before = [r for r in recs[:first_mode_cmd]
+              if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(before) >= 5  # setpoints streamed before OFFBOARD was asked for
+
+
+def test_ardupilot_takeoff_command(tmp_path):
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.start()
+    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True,
+                        settings=FAST)
+    try:
+        v.prepare(12.0)
+        assert ap.commands[:3] == [176, 400, 22]  # GUIDED, arm, NAV_TAKEOFF
+        v.finish("land")
+        assert v.mode == "LAND"
+    finally:
+        v.close()
+        ap.stop()
+
+
+def test_refused_command_is_clear(tmp_path):
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.start()
+    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, settings=FAST)
+    try:
+        v.wait_position()
+        with pytest.raises(BridgeError, match="refused MAV_CMD_NAV_TAKEOFF: DENIED"):
+            v.command(22, 0, 0, 0, 0, 0, 0, 10.0)  # not armed, not GUIDED
+    finally:
+        v.close()
+        ap.stop()
