@@ -605,7 +605,7 @@ class _Parser:
         o = _Section(self, "area.origin", s.raw("origin"))
         if not s.has("origin"):
             raise s.err("origin", "is required: {lat, lon, alt_m}")
-        lat = o.number("lat", lo=-90, hi=90, required=True)
+        lat = o.number("lat", lo=-89, hi=89, required=True)  # GeoFrame: tangent plane
         lon = o.number("lon", lo=-180, hi=180, required=True)
         alt = o.number("alt_m", 0.0, lo=-500, hi=9000)
         o.done()

@@ -1,0 +1,98 @@
+"""The flight's boundary to the bridge and the built-in mock: mission settings -> bridge
+settings, mock start-up on a free loopback port, vehicle connection."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from planner.mission import Mission
+
+
+def safety_limits(mission: Mission) -> Any:
+    from bridge.safety import SafetyLimits
+
+    s = mission.safety
+    return SafetyLimits(
+        geofence_margin_m=s.geofence_margin_m,
+        max_alt_m=s.max_alt_m,
+        link_loss_action=s.link_loss_action,
+        battery_reserve_pct=s.battery_reserve_pct,
+        link_timeout_s=s.link_timeout_s,
+    )
+
+
+def bridge_settings(mission: Mission, instant_mock: bool = False) -> Any:
+    """Mission ``flight`` -> :class:`bridge.vehicle.BridgeSettings`. The arrival wait is
+    ``0.5 s + arrival_timeout_factor * cell_m / speed_mps`` (scales with cell and speed); the
+    instant mock arrives at once, so there only the fixed part is waited before a resend."""
+    from bridge.vehicle import BridgeSettings
+
+    f = mission.flight
+    return BridgeSettings(
+        acceptance_frac=min(0.5, f.acceptance_m / mission.area.cell_m),
+        speed_mps=math.inf if instant_mock else f.speed_mps,
+        arrival_base_s=0.5,
+        arrival_k=f.arrival_timeout_factor,
+        settle_s=f.dwell_s,
+    )
+
+
+def start_mock(
+    mission: Mission,
+    flavour: str | None = None,
+    mode: str | None = None,
+    in_process: bool = False,
+) -> tuple[Any, str]:
+    """The built-in mock on a free loopback UDP port: ``(mock, url)``. ``in_process=True`` runs
+    it in a child process (its own interpreter: the realistic setup for speed figures);
+    otherwise it runs in a thread of this process."""
+    from sim.sitl import MockAutopilot
+
+    t = mission.truth
+    if t is None:
+        from planner.errors import user_error
+
+        raise user_error(mission.source, "truth", "is needed to fly the built-in mock "
+                         "(or give --connect URL for a real vehicle)")  # fmt: skip
+    mode = mode or t.mode
+    mock = MockAutopilot(
+        mission.truth_map(),
+        mission.geo_frame(),
+        flavour=flavour or t.flavour,
+        instant=(mode == "instant"),
+        speed_mps=mission.flight.speed_mps,
+        seed=t.seed,
+        sysid=mission.flight.system_id,
+    )
+    if in_process:
+        mock.start_in_process("127.0.0.1:0")
+    else:
+        mock.start_in_thread("127.0.0.1:0")
+    return mock, mock.url
+
+
+def connect(mission: Mission, url: str, tlog: Path | str | None, mock: bool, opts: Any,
+            instant_mock: bool | None = None) -> Any:  # fmt: skip
+    """Connect the bridge to ``url`` with the mission's geo frame, safety limits and known map.
+    The mock is armed automatically; a real vehicle only with ``opts.arm``."""
+    from bridge.vehicle import connect_vehicle
+
+    if instant_mock is None:
+        t = mission.truth
+        mode = getattr(opts, "mock_mode", None) or (t.mode if t else "speed")
+        instant_mock = mock and mode == "instant"
+    known = [mission.cell(s) for s in mission.known_map.obstacles]
+    return connect_vehicle(
+        url,
+        geo=mission.geo_frame(),
+        safety=safety_limits(mission),
+        flavour=getattr(opts, "autopilot", None),
+        tlog=str(tlog) if tlog is not None else None,
+        heartbeat_timeout_s=getattr(opts, "heartbeat_timeout_s", 10.0),
+        arm=True if mock else bool(getattr(opts, "arm", False)),
+        settings=bridge_settings(mission, instant_mock=bool(instant_mock)),
+        known_blocked=known,
+        sysid=mission.flight.system_id,
+    )

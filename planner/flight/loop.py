@@ -1,0 +1,416 @@
+"""The flight loop: mission + knowledge base -> vehicle -> learner, one cell per setpoint.
+
+``fly(mission, options)`` does, in order: make the log directory and write ``mission.yaml`` (a
+copy of the file as read), ``settings.json`` (the resolved mission, the decision-relevant
+``FlightConfig``, command-line options, versions) and ``kb_before.npz`` (the knowledge base as
+the learner saw it, so ``replay --verify`` can rebuild the same SR table after the flight has
+grown the file); start the built-in mock in-process on a free loopback UDP port unless
+``--connect`` names a vehicle; connect through the bridge (``flight.tlog`` gets every MAVLink
+message in both directions); prepare (take off); run :class:`FlightState` step by step, writing
+``decisions.jsonl`` as it goes; finish with the mission's end action; let the flight's best
+trajectory join the knowledge base (atomic save, provenance ``flight``); write ``summary.json``.
+
+:func:`run_steps` is the inner loop on its own (used by the benchmark and by tests with a fake
+vehicle).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import IO, Any
+
+from planner.errors import user_error
+from planner.flight.decision_log import DecisionLog
+from planner.flight.state import FlightConfig, FlightState, Outcome, make_flight_learner
+from planner.mission import Mission
+
+DECISIONS = "decisions.jsonl"
+TLOG = "flight.tlog"
+SETTINGS = "settings.json"
+SUMMARY = "summary.json"
+MISSION_COPY = "mission.yaml"
+KB_BEFORE = "kb_before.npz"
+
+
+@dataclass
+class FlyOptions:
+    """Command-line choices of ``planner fly`` (all optional)."""
+
+    connect: str | None = None  # vehicle URL; None: the built-in mock
+    autopilot: str | None = None  # override the flavour read from the heartbeat
+    arm: bool = False  # allowed to arm a real vehicle
+    flavour: str | None = None  # the mock's flavour (default truth.flavour)
+    mock_mode: str | None = None  # the mock's mode (default truth.mode)
+    log_dir: str | None = None
+    seed: int | None = None
+    steps: int | None = None
+    kb: str | None = None
+    no_kb: bool = False
+    quiet: bool = False
+    heartbeat_timeout_s: float = 10.0
+    stream: IO[str] | None = None  # progress and summary (default stdout)
+
+
+@dataclass
+class FlightResult:
+    ok: bool
+    summary: dict[str, Any]
+    log_dir: Path
+    state: FlightState | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------
+# Setup
+
+
+def flight_config(mission: Mission, opts: FlyOptions) -> FlightConfig:
+    """The decision-relevant settings of a flight, with command-line overrides applied."""
+    if opts.steps is not None and opts.steps < 1:
+        raise user_error("command line", "--steps", f"must be >= 1, got {opts.steps}")
+    if opts.seed is not None and opts.seed < 0:
+        raise user_error("command line", "--seed", f"must be >= 0, got {opts.seed}")
+    L = mission.learner
+    expected = mission.search.expected_patients
+    map_hash = ""
+    if mission.truth is not None and opts.connect is None:
+        from sim.generator import map_hash as _mh
+
+        truth = mission.truth_map()
+        map_hash = _mh(truth)
+        if expected is None:
+            expected = len(truth.patients)
+    budget = opts.steps if opts.steps is not None else mission.search.step_budget
+    leg = min(mission.search.leg_steps, budget)
+    return FlightConfig(
+        width=mission.area.width,
+        height=mission.area.height,
+        cell_m=mission.area.cell_m,
+        protocol=mission.search.protocol,
+        strategy=mission.search.strategy,
+        leg_steps=leg,
+        step_budget=budget,
+        expected_patients=expected,
+        known_obstacles=[int(s) for s in mission.known_map.obstacles],
+        learner=L.name,
+        learner_settings={
+            "alpha": L.alpha,
+            "epsilon": L.epsilon,
+            "gamma": L.gamma,
+            "lam": L.lam,
+            "n": L.n,
+            "planning_steps": L.planning_steps,
+            "traces": L.traces,
+            "q_init": L.q_init,
+        },  # fmt: skip
+        learner_seed=opts.seed if opts.seed is not None else L.seed,
+        use_sr=L.use_sr,
+        mission_name=mission.name,
+        map_hash=map_hash,
+    )
+
+
+def kb_path_for(mission: Mission, opts: FlyOptions) -> Path | None:
+    """``--kb`` (relative to the cwd) beats the mission's path (relative to the mission file)."""
+    if opts.no_kb:
+        return None
+    if opts.kb:
+        return Path(opts.kb).expanduser().resolve()
+    return mission.kb_path
+
+
+def load_kb(path: Path | None, width: int, height: int) -> Any:
+    from planner.knowledge import KnowledgeBase
+
+    if path is None:
+        return None
+    return KnowledgeBase.load_or_new(path, width, height)
+
+
+def build_sr(kb: Any, cfg: FlightConfig) -> Any:
+    """The SR table from a knowledge base (None without one, or when it is empty)."""
+    if kb is None or not cfg.use_sr or len(kb) == 0:
+        return None
+    from planner.sr import SRHeuristic
+
+    return SRHeuristic.from_knowledge(kb, cfg.width, cfg.height)
+
+
+def make_log_dir(log_dir: str | None) -> Path:
+    if log_dir:
+        p = Path(log_dir)
+    else:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        p = Path("flights") / stamp
+        k = 1
+        while p.exists():
+            k += 1
+            p = Path("flights") / f"{stamp}-{k}"
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise user_error(
+            str(p), "--log-dir", f"cannot create the log directory ({exc.strerror})"
+        ) from None
+    if (p / DECISIONS).exists():
+        raise user_error(str(p), "--log-dir", "already holds a flight; choose another directory")
+    return p
+
+
+def _versions() -> dict[str, str]:
+    import numpy
+    import pymavlink
+
+    from planner import __version__
+
+    return {
+        "quake_planner": __version__,
+        "python": sys.version.split()[0],
+        "numpy": numpy.__version__,
+        "pymavlink": getattr(pymavlink, "__version__", "?"),
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Progress and summary
+
+
+class Progress:
+    """One updating terminal line (a tty only; ``quiet`` or a pipe: nothing until the end)."""
+
+    def __init__(self, stream: IO[str], budget: int, expected: int | None, quiet: bool) -> None:
+        self.stream = stream
+        self.budget = budget
+        self.expected = expected
+        self.live = not quiet and hasattr(stream, "isatty") and stream.isatty()
+        self.t0 = time.monotonic()
+        self.next = 0.0
+        self.shown = False
+
+    def update(self, st: FlightState, force: bool = False) -> None:
+        if not self.live:
+            return
+        now = time.monotonic()
+        if now < self.next and not force:
+            return
+        self.next = now + 0.1
+        dt = max(now - self.t0, 1e-9)
+        exp = "?" if self.expected is None else str(self.expected)
+        x, y = st.xy(st.s)
+        line = (f"step {st.step}/{self.budget}  cell ({x},{y})  {st.phase:<6}  "
+                f"found {len(st.found)}/{exp}  {st.step / dt:,.0f} steps/s")  # fmt: skip
+        self.stream.write("\r" + line.ljust(72))
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The end-of-flight summary as a few human lines."""
+    exp = s.get("patients_expected")
+    found = f"{s['patients_found']}" + (f"/{exp}" if exp is not None else "")
+    first = s["steps_to_first_patient"]
+    lines = [
+        f"flight {s.get('mission', '')}: {s['end_reason']}",
+        f"  patients found   {found}"
+        + (f"  ({100 * s['found_fraction']:.0f}%)" if s.get("found_fraction") is not None else ""),
+        f"  first patient    {'step ' + str(first) if first >= 0 else 'none'}",
+        f"  steps            {s['steps']} ({s['learner_steps']} learner, {s['return_steps']} "
+        f"home, {s['bumps']} bumps, {s['setpoints']} setpoints)",
+        f"  distance flown   {s['distance_m']:.0f} m",
+        f"  time             {s.get('time_s', 0.0):.2f} s  ({s.get('steps_per_s', 0.0):,.0f} "
+        f"steps/s)",
+        f"  return           env {s['env_return']:g}, shaped {s['shaped_return']:.3f}",
+    ]
+    if s.get("kb"):
+        kb = s["kb"]
+        lines.append(f"  knowledge base   {kb['path']}: {kb['before']} -> {kb['after']} "
+                     f"trajectories")  # fmt: skip
+    if s.get("log_dir"):
+        lines.append(f"  logs             {s['log_dir']}")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# The loop
+
+
+def run_steps(
+    state: FlightState,
+    vehicle: Any,
+    log: DecisionLog | None = None,
+    progress: Progress | None = None,
+    t0: float | None = None,
+    dwell_s: float = 0.0,
+) -> None:
+    """Step until the flight is over: decide, fly (or bump without traffic), learn, log."""
+    t0 = time.monotonic() if t0 is None else t0
+    while True:
+        mv = state.next_move()
+        if mv is None:
+            break
+        if state.must_bump(mv):
+            out = state.bump_outcome()
+        else:
+            out = Outcome.from_vehicle(vehicle.goto_cell(*mv.target))
+            if dwell_s > 0 and out.moved:
+                time.sleep(dwell_s)
+        rec = state.apply(mv, out)
+        if log is not None:
+            rec["t"] = round(time.monotonic() - t0, 6)
+            log.write(rec)
+        if progress is not None:
+            progress.update(state)
+
+
+def vehicle_cell(vehicle: Any) -> tuple[int, int]:
+    """The vehicle's current cell from ``vehicle.sense()``."""
+    sensed = vehicle.sense()
+    cell = getattr(sensed, "cell", None)
+    if cell is None and isinstance(sensed, dict):
+        cell = sensed.get("cell")
+    if cell is None:
+        cell = sensed[0]
+    return int(cell[0]), int(cell[1])
+
+
+def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
+    """Fly ``mission`` (see the module docstring). Raises UserError/BridgeError for problems a
+    user must fix; always ends the vehicle's flight with the end action once it has taken off."""
+    opts = opts or FlyOptions()
+    out = opts.stream or sys.stdout
+    cfg = flight_config(mission, opts)
+    kb_path = kb_path_for(mission, opts)
+    kb = load_kb(kb_path, cfg.width, cfg.height)
+    log_dir = make_log_dir(opts.log_dir)
+    kb_before = len(kb) if kb is not None else None
+    if kb is not None:
+        kb.save(log_dir / KB_BEFORE)
+    (log_dir / MISSION_COPY).write_text(mission.text or "", encoding="utf-8")
+    copy_mission_files(mission, log_dir)
+    use_mock = opts.connect is None
+    flavour = opts.flavour or (mission.truth.flavour if mission.truth else None)
+    settings = {
+        "flight": cfg.to_dict(),
+        "mission": mission.to_dict(),
+        "mission_file": str(Path(mission.source).resolve()),
+        "options": {k: v for k, v in vars(opts).items() if k != "stream"},
+        "knowledge_base": str(kb_path) if kb_path else None,
+        "kb_before": KB_BEFORE if kb is not None else None,
+        "vehicle": "mock" if use_mock else opts.connect,
+        "flavour": flavour if use_mock else opts.autopilot,
+        "versions": _versions(),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    _write_json(log_dir / SETTINGS, settings)
+
+    sr = build_sr(kb, cfg)
+    learner = make_flight_learner(cfg, sr)
+    state = FlightState(cfg, learner)
+    mock = None
+    vehicle = None
+    log = DecisionLog(log_dir / DECISIONS)
+    progress = Progress(out, cfg.step_budget, cfg.expected_patients, opts.quiet)
+    t_start = time.monotonic()
+    summary: dict[str, Any] = {}
+    prepared = False
+    try:
+        from planner.flight import connect as _c
+
+        if use_mock:
+            mock, url = _c.start_mock(mission, flavour=flavour, mode=opts.mock_mode)
+        else:
+            url = opts.connect  # type: ignore[assignment]
+        vehicle = _c.connect(mission, url, tlog=log_dir / TLOG, mock=use_mock, opts=opts)
+        vehicle.prepare(mission.flight.altitude_m)
+        prepared = True
+        x0, y0 = vehicle_cell(vehicle)
+        if not state.in_grid(x0, y0):
+            raise user_error(mission.source, "area", f"the vehicle is at cell ({x0}, {y0}), "
+                             f"outside the {cfg.width}x{cfg.height} search grid")  # fmt: skip
+        log.header(cfg.to_dict(), [x0, y0], mission=mission.name, vehicle=settings["vehicle"])
+        t0 = time.monotonic()
+        state.begin(state.state_of(x0, y0))
+        try:
+            run_steps(state, vehicle, log, progress, t0, mission.flight.dwell_s)
+        except KeyboardInterrupt:
+            state.end_reason = "interrupted"
+            raise
+        finally:
+            progress.close()
+            elapsed = time.monotonic() - t0
+            summary = state.summary()
+            summary.update(mission=mission.name, time_s=elapsed,
+                           steps_per_s=state.step / elapsed if elapsed > 0 else 0.0,
+                           log_dir=str(log_dir))  # fmt: skip
+            if not state.end_reason:
+                summary["end_reason"] = "error"
+        vehicle.finish(mission.safety.end_action)
+        prepared = False
+    finally:
+        if prepared and vehicle is not None:
+            try:  # a crash or Ctrl-C in the loop: still bring the vehicle home
+                vehicle.finish(mission.safety.end_action)
+            except Exception:  # noqa: BLE001 - the original error matters more
+                pass
+        if vehicle is not None:
+            vehicle.close()
+        if mock is not None:
+            mock.stop()
+        if summary:
+            log.write({"type": "summary", **summary})
+        log.close()
+    summary["setup_s"] = time.monotonic() - t_start - summary.get("time_s", 0.0)
+    summary["kb"] = _join_kb(state, cfg, kb_path, kb, kb_before, mission)
+    _write_json(log_dir / SUMMARY, summary)
+    out.write(format_summary(summary) + "\n")
+    out.flush()
+    return FlightResult(ok=True, summary=summary, log_dir=log_dir, state=state)
+
+
+def _join_kb(state: FlightState, cfg: FlightConfig, kb_path: Path | None, kb: Any,
+             before: int | None, mission: Mission) -> dict[str, Any] | None:  # fmt: skip
+    """The flight's best trajectory joins the knowledge base (re-read first, so a concurrent
+    writer's additions are kept; saved atomically)."""
+    if kb_path is None or kb is None:
+        return None
+    info: dict[str, Any] = {"path": str(kb_path), "before": before, "after": before, "added": 0}
+    best = state.best_trajectory()
+    if not mission.knowledge_base.update or best is None or best[0] <= 0:
+        # a segment that found nobody teaches nothing worth imitating
+        return info
+    from planner.knowledge import KnowledgeBase, Trajectory
+
+    ret, s, a, s2 = best
+    traj = Trajectory(states=s, actions=a, next_states=s2, env_return=ret, source="flight",
+                      env_id=-1, seed=cfg.learner_seed, map_hash=cfg.map_hash,
+                      learner=cfg.learner, protocol=cfg.protocol, episode=-1)  # fmt: skip
+    fresh = KnowledgeBase.load_or_new(kb_path, cfg.width, cfg.height)
+    fresh.add(traj)
+    kb_path.parent.mkdir(parents=True, exist_ok=True)
+    fresh.save(kb_path)
+    info.update(after=len(fresh), added=1, length=int(len(s)), env_return=ret)
+    return info
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def copy_mission_files(mission: Mission, log_dir: Path) -> None:
+    """Also keep a picture file the truth was read from (the copy of the YAML names it)."""
+    if mission.truth is not None and mission.truth.file:
+        shutil.copy2(mission.truth.file, log_dir / Path(mission.truth.file).name)
