@@ -87,7 +87,10 @@ def run_search(
     )
     searcher.reset(knowledge)
     P = len(m.patients)
-    use_compiled = getattr(searcher, "kind", -1) >= 0 if compiled is None else compiled
+    builtin = getattr(searcher, "kind", -1) >= 0
+    if compiled and not builtin:
+        raise ValueError(f"{searcher!r} has no compiled kernel; run it with compiled=None/False")
+    use_compiled = builtin if compiled is None else compiled
     if use_compiled:
         path = np.zeros(budget + 1 if record_path else 0, dtype=np.int64)
         first, n_found, all_t, bumps, steps, forced = K.run_loop(
