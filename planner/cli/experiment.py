@@ -134,8 +134,31 @@ def run(args: argparse.Namespace) -> int:
             )
             + "\n"
         )
+        _write_index(base, names, timing, n_seeds, args)
         print(f"all: {total:.1f} s")
     return 0
+
+
+def _write_index(
+    base: Path, names: list[str], timing: dict, n_seeds: int, args: argparse.Namespace
+) -> None:
+    """``index.md``: one line per study (title, wall time, link to its report)."""
+    from planner.experiments import get_study
+
+    lines = [
+        "# Studies\n\n",
+        f"`planner experiment all` with {n_seeds} seeds, --jobs {args.jobs}"
+        f"{', --quick' if args.quick else ''}. Wall times are this invocation's (runs already "
+        "on disk are skipped, not timed).\n\n",
+        "| study | what | runs | wall time (s) |\n| :--- | :--- | ---: | ---: |\n",
+    ]
+    for n in names:
+        t = timing[n]
+        lines.append(
+            f"| [{n}]({n}/report.md) | {get_study(n).title} | {t['runs']} | {t['wall_s']:.1f} |\n"
+        )
+    lines.append(f"| total | | | {timing['total']['wall_s']:.1f} |\n")
+    (base / "index.md").write_text("".join(lines))
 
 
 class _Progress:

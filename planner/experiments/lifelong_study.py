@@ -35,6 +35,7 @@ EPISODE_COLUMNS = (
     "first_find_step",
     "patients_found",
 )
+CURVE_COLUMNS = ("group", "row", "seed", "episode", "mean_env_return", "mean_shaped_return")
 ENV_COLUMNS = (
     "group",
     "row",
@@ -127,7 +128,17 @@ def write_lifelong_csvs(res: Results, configs: list[Config]) -> None:
                         r["best_return"][k],
                     )
 
+    def curve_rows():
+        for c in configs:
+            g, rid = c.params["group"], c.params["row"]
+            for seed, r in zip(res.seeds, res.data[c.id], strict=True):
+                e, s = r["env_return"].mean(axis=0), r["shaped_return"].mean(axis=0)
+                for i in range(e.shape[0]):
+                    yield (g, rid, seed, i, e[i], s[i])
+
     write_csv(res.out / "episodes.csv", EPISODE_COLUMNS, ep_rows())
+    # the per-episode curves (mean over environments): small enough to keep with the report
+    write_csv(res.out / "episode_curves.csv", CURVE_COLUMNS, curve_rows())
     write_csv(res.out / "environments.csv", ENV_COLUMNS, env_rows())
 
 
@@ -215,6 +226,7 @@ def lifelong_figures(
     figname: str,
     id_of: Callable[[Group, str], str],
     key: str = "env_return",
+    paper: Callable[[str, str], float | None] | None = None,
 ) -> list[str]:
     """Per-episode and per-environment curves (one panel per condition), like Figures 5-10."""
     what = "environment return" if key == "env_return" else "shaped return"
@@ -267,7 +279,13 @@ class LifelongStudy(Study):
         rows = tuple(dict.fromkeys(c.params["row"] for c in res.configs))
         write_lifelong_csvs(res, res.configs)
         figs = lifelong_figures(
-            res, self.groups, rows, self.name.replace("-", "_"), self.figname, self.id_of
+            res,
+            self.groups,
+            rows,
+            self.name.replace("-", "_"),
+            self.figname,
+            self.id_of,
+            paper=self.paper_cell,
         )
         figs += lifelong_figures(
             res,

@@ -18,6 +18,9 @@ class SRImpactStudy(LifelongStudy):
     default_rows = ("sr_sarsa_lambda", "sarsa_lambda", "dyna_q", "ms_sarsa")
     groups = [Group("paper", "20x20, 100 obstacles, 3 patients")]
 
+    def paper_cell(self, group: str, rid: str) -> float | None:
+        return SR_IMPACT_SR_SARSA if rid == "sr_sarsa_lambda" else None
+
     def paper_text(self, rid: str) -> str:
         if rid == "sr_sarsa_lambda":
             return f"≈ {SR_IMPACT_SR_SARSA}"
