@@ -1,0 +1,96 @@
+"""End to end: the bridge flies the grid SITL mock (sim/sitl) over UDP loopback, both flavours."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bridge import BridgeSettings, GeoFrame, SafetyLimits, connect_vehicle, read_tlog
+
+pytest.importorskip("sim.sitl.server")
+from sim.grid import GridMap  # noqa: E402
+from sim.sitl.server import MockAutopilot  # noqa: E402
+
+W, H, CELL = 6, 5, 10.0
+GEO = GeoFrame(47.4, 8.5, 400.0, CELL, W, H)
+FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5, command_timeout_s=0.5)
+
+
+def _map():
+    obst = np.zeros(W * H, dtype=np.uint8)
+    for x, y in [(2, 1), (0, 3), (4, 4)]:
+        obst[y * W + x] = 1
+    # start (1, 0); patient 0 at (1, 2)
+    return GridMap(W, H, obst, starts=[0 * W + 1], patients=[2 * W + 1], name="bridge-e2e")
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def mock(request):
+    m = MockAutopilot(_map(), GEO, flavour=request.param, instant=True)
+    m.start_in_thread()
+    yield m, request.param
+    m.stop()
+
+
+def test_flight_against_mock(mock, tmp_path):
+    m, flavour = mock
+    log = tmp_path / "flight.tlog"
+    v = connect_vehicle(m.url, GEO, SafetyLimits(max_alt_m=60.0), tlog=log,
+                        heartbeat_timeout_s=5.0, arm=True, settings=FAST,
+                        known_blocked={(0, 3)})
+    try:
+        assert v.flavour_name == flavour
+        v.prepare(20.0)
+        assert v.armed and v.cell == (1, 0)
+        assert v.mode == ("OFFBOARD" if flavour == "px4" else "GUIDED")
+        assert v.position_ned[2] == pytest.approx(-20.0, abs=1.0)
+        # (2,0) right of the start is free, (1,1) above too
+        o = v.goto_cell(1, 1)
+        assert o.moved and o.cell == (1, 1) and not o.blocked
+        assert o.neighbours_blocked == [False, False, False, True]  # (2,1) is an obstacle
+        # sensed-blocked neighbour: a bump without traffic
+        sent = v.setpoints_sent
+        o = v.goto_cell(2, 1)
+        assert o.blocked and not o.moved and not o.sent and o.reason == "sensed_blocked"
+        assert v.setpoints_sent == sent
+        # the patient cell
+        o = v.goto_cell(1, 2)
+        assert o.moved and o.detections == [0]
+        assert v.found == {0: (1, 2)}
+        # known-blocked cell from the mission map: no traffic
+        o = v.goto_cell(0, 2)
+        assert o.moved
+        o = v.goto_cell(0, 3)
+        assert o.blocked and o.reason == "known_blocked" and not o.sent
+        # the next cell: no detection carried over from the patient cell
+        o = v.goto_cell(0, 1)
+        assert o.moved and o.detections == []
+        assert v.counters["retries"] == 0
+        v.finish("rtl")
+        assert v.mode == "RTL"
+    finally:
+        v.close()
+    recs = list(read_tlog(log))
+    assert any(r.direction == "out" and r.msg.get_type() == "COMMAND_LONG" for r in recs)
+    assert any(r.direction == "in" and r.msg.get_type() == "NAMED_VALUE_INT" for r in recs)
+
+
+def test_vehicle_refusal_against_mock(mock):
+    # the bridge does not know (2,1) is blocked when it is not next to it... but the mock
+    # sends senses at every arrival; with them ignored (fresh vehicle, no prepare senses)
+    # a blocked target still ends as a bump through the mock's STATUSTEXT
+    m, _ = mock
+    v = connect_vehicle(m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=FAST)
+    try:
+        v.prepare(15.0)
+        v.sensed_blocked.clear()
+        v.proximity.blocked[:] = [False] * 4
+        o = v.goto_cell(2, 0)
+        assert o.moved
+        v.sensed_blocked.discard((2, 1))
+        o = v.goto_cell(2, 1)
+        assert o.blocked and o.sent and o.reason == "vehicle_refused" and o.cell == (2, 0)
+        o = v.goto_cell(3, 0)
+        assert o.moved and o.cell == (3, 0)
+    finally:
+        v.close()
