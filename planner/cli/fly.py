@@ -47,14 +47,26 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--kb", metavar="FILE", help="knowledge base file (overrides knowledge_base.path)"
     )
     p.add_argument("--no-kb", action="store_true", help="fly without a knowledge base")
+    p.add_argument(
+        "--heartbeat-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="how long to wait for the vehicle's first heartbeat (default 10 s)",
+    )
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner.errors import user_error
     from planner.mission import load_mission
 
     mission = load_mission(args.mission)  # validate before anything connects
+    if not args.heartbeat_timeout > 0:
+        raise user_error(
+            "command line", "--heartbeat-timeout", f"must be > 0, got {args.heartbeat_timeout:g}"
+        )
     from planner.flight.loop import FlyOptions, fly
 
     opts = FlyOptions(
@@ -69,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         kb=args.kb,
         no_kb=args.no_kb,
         quiet=args.quiet,
+        heartbeat_timeout_s=args.heartbeat_timeout,
     )
     result = fly(mission, opts)
     return 0 if result.ok else 1
