@@ -204,6 +204,7 @@ class Autopilot:
         self._leg: int | None = None  # real-time: next cell being flown to
         self._free: tuple[float, float] | None = None  # real-time RTL: straight-line target
         self._obst_pending = False
+        self._refused: tuple[int, int] | None = None  # last refused target (repeats: keep-alive)
         self._sp_times: list[float] = []
         self._last_sp = -1e9
         self._target_frame = "local"
@@ -281,6 +282,9 @@ class Autopilot:
     def _tb(self, now: float) -> int:
         return int((now - self.t0) * 1000.0) & 0xFFFFFFFF
 
+    def _us(self, now: float) -> int:
+        return max(0, int((now - self.t0) * 1e6))
+
     def _latlon_e7(self) -> tuple[int, int]:
         if self._leg is None and self._free is None:
             c = self._cell_global[self.s]
@@ -329,7 +333,7 @@ class Autopilot:
     def _gps_raw(self, now: float) -> list[bytes]:
         lat, lon = self._latlon_e7()
         vel = int(math.hypot(self.vn, self.ve) * 100)
-        return [self.ap.msg("GPS_RAW_INT", int((now - self.t0) * 1e6), 3, lat, lon,
+        return [self.ap.msg("GPS_RAW_INT", self._us(now), 3, lat, lon,
                             int((self.geo.alt0_m + self.alt) * 1000), 70, 100, vel, 65535, 14)]
 
     def _home_position(self, now: float) -> list[bytes]:
@@ -337,7 +341,7 @@ class Autopilot:
         lat, lon, alt = self.geo.ned_to_global(hn, he, hd)
         return [self.ap.msg("HOME_POSITION", int(round(lat * 1e7)), int(round(lon * 1e7)),
                             int(alt * 1000), hn, he, hd, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                            int((now - self.t0) * 1e6))]
+                            self._us(now))]
 
     def _local_position(self, now: float) -> list[bytes]:
         return [self.ap.msg("LOCAL_POSITION_NED", self._tb(now), self.n, self.e, -self.alt,
@@ -423,20 +427,21 @@ class Autopilot:
 
     def _obstacle_distance(self, now: float) -> list[bytes]:
         _, sectors = self._senses()
-        return [self.ap.msg("OBSTACLE_DISTANCE", int((now - self.t0) * 1e6), 0, sectors, 5, 10,
+        return [self.ap.msg("OBSTACLE_DISTANCE", self._us(now), 0, sectors, 5, 10,
                             self._max_cm, 5.0, 0.0, MAV_FRAME_BODY_FRD)]
 
     def _patient_here(self) -> int:
         return int(self.patient_of[self.s])
 
-    def _arrival(self, now: float) -> None:
-        """The arrival bundle, in the documented order."""
+    def _arrival(self, now: float, detector: bool = True) -> None:
+        """The arrival bundle, in the documented order. Repeats for keep-alives leave out the
+        detector: a late repeat must not look like a find in the next cell."""
         out = self.outbox
         for f in self._distance_sensors(now):
             out.append((f, None))
         out.append((self._obstacle_distance(now)[0], None))
         p = self._patient_here()
-        if p >= 0:
+        if p >= 0 and detector:
             out.append((self.det.msg("NAMED_VALUE_INT", self._tb(now), "PATIENT", p), None))
             self._last_patient_tx = now
         out.append((self._local_position(now)[0], None))
@@ -898,18 +903,24 @@ class Autopilot:
             return
         gx, gy = self.geo.ne_to_grid(n, e)
         x, y = math.floor(gx + 0.5), math.floor(gy + 0.5)
-        if not (0 <= x < self.w and 0 <= y < self.h):
-            c.setpoints_accepted += 1
-            self.goal = self.s
-            self._bump(now, "target blocked: outside the grid")
-            return
-        g = y * self.w + x
-        if g == self.goal:
+        inside = 0 <= x < self.w and 0 <= y < self.h
+        g = y * self.w + x if inside else -1
+        if g == self.goal or (x, y) == self._refused:
+            # a repeat (MAVSDK and the bridge stream the target at 20 Hz, retries resend it);
+            # a refused target stays refused until another one is accepted (nothing moved)
             c.keepalives += 1
             if self.instant and g == self.s:
-                self._arrival(now)  # a repeat asks for the senses again
+                self._arrival(now, detector=False)  # senses and position again
+            return
+        if not inside:
+            c.setpoints_accepted += 1
+            self.goal = self.s
+            self._obst_pending = True
+            self._bump(now, "target blocked: outside the grid")
+            self._refused = (x, y)
             return
         c.setpoints_accepted += 1
+        self._refused = None
         self.goal = g
         self._obst_pending = True
         if self.instant:
@@ -931,8 +942,7 @@ class Autopilot:
         while self.s != self.goal:
             ns = self._next_step()
             if self.obst[ns]:
-                self.goal = self.s
-                self._bump(now, "target blocked")
+                self._refuse_goal(now)
                 return
             self.s = ns
             self.n, self.e = self._cell_ne(ns)
@@ -949,6 +959,12 @@ class Autopilot:
                 self._obst_version += 1
                 self.counters.obstacle_updates += 1
 
+    def _refuse_goal(self, now: float) -> None:
+        # repeats of a refused target are keep-alives (no new bump) while it stays blocked
+        self._refused = (self.goal % self.w, self.goal // self.w)
+        self.goal = self.s
+        self._bump(now, "target blocked")
+
     def _bump(self, now: float, text: str) -> None:
         self.counters.bumps += 1
         self._statustext(SEV_WARNING, text)
@@ -962,9 +978,8 @@ class Autopilot:
             return
         ns = self._next_step()
         if self.obst[ns]:
-            self.goal = self.s
             self._leg = None
-            self._bump(now, "target blocked")
+            self._refuse_goal(now)
             return
         self._leg = ns
 

@@ -16,8 +16,11 @@ ones. ``rx_filter`` does the same on the receive side.
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import pickle
+import select
 import socket
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -229,24 +232,24 @@ class MockAutopilot:
         return port
 
     def start_in_process(self, bind: str = "127.0.0.1:0", out: list[str] | None = None) -> int:
-        """Run a copy of this mock in a child process (its own GIL: the realistic setup for
-        speed measurements); returns the port. Counters stay in the child."""
-        ctx = mp.get_context("spawn")
-        parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_child_main, args=(self._ctor, bind, out, child), daemon=True,
-                           name="sitl-mock")
-        proc.start()
-        child.close()
-        if not parent.poll(30.0):
-            proc.terminate()
-            raise RuntimeError("the mock child process did not start")
-        msg = parent.recv()
-        if isinstance(msg, str):
-            proc.join(1.0)
-            raise OSError(msg)
+        """Run a copy of this mock in a child process (``python -m sim.sitl``, its own GIL: the
+        realistic setup for speed figures); returns the port. Counters stay in the child; the
+        child ends when :meth:`stop` closes its stdin (or this process dies)."""
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sim.sitl"], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        )
+        assert proc.stdin is not None and proc.stdout is not None
+        proc.stdin.write(pickle.dumps({"ctor": self._ctor, "bind": bind, "out": out or []}))
+        proc.stdin.flush()
+        ready, _, _ = select.select([proc.stdout], [], [], 60.0)
+        line = proc.stdout.readline().decode().strip() if ready else ""
+        if not line or line.startswith("error"):
+            proc.kill()
+            proc.wait()
+            raise OSError(line[6:] or "the mock child process did not start")
+        host, port = line.split()
         self._proc = proc
-        self._pipe = parent
-        self.host, self.port = msg
+        self.host, self.port = host, int(port)
         return self.port
 
     def stop(self) -> None:
@@ -256,9 +259,15 @@ class MockAutopilot:
             self._thread.join(2.0)
             self._thread = None
         if self._proc is not None:
-            self._proc.terminate()
-            self._proc.join(2.0)
-            self._proc = None
+            proc, self._proc = self._proc, None
+            try:
+                proc.stdin.close()  # the child's cue to stop
+                proc.wait(2.0)
+            except (OSError, subprocess.TimeoutExpired):
+                proc.kill()
+                proc.wait()
+            if proc.stdout is not None:
+                proc.stdout.close()
         if self.sock is not None:
             self.sock.close()
             self.sock = None
@@ -268,14 +277,3 @@ class MockAutopilot:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-
-def _child_main(ctor: dict[str, Any], bind: str, out: list[str] | None, pipe: Any) -> None:
-    try:
-        mock = MockAutopilot(**ctor)
-        mock.serve(bind, out)
-    except Exception as exc:  # report to the parent instead of dying silently
-        pipe.send(str(exc))
-        return
-    pipe.send((mock.host, mock.port))
-    mock.run()
