@@ -59,7 +59,7 @@ def curves(
     # fixed margins (in inches) instead of tight_layout, which draws the figure an extra time
     w, h = fig.get_size_inches()
     fig.subplots_adjust(
-        left=0.75 / w, right=1 - 0.2 / w, bottom=0.55 / h, top=1 - 0.5 / h, hspace=0.5, wspace=0.25
+        left=0.75 / w, right=1 - 0.2 / w, bottom=0.55 / h, top=1 - 0.75 / h, hspace=0.5, wspace=0.25
     )
     fig.savefig(path, dpi=100)
     plt.close(fig)

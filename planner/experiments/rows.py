@@ -51,6 +51,14 @@ ROWS: dict[str, Row] = {
             True,
             {"traces": "replacing"},
         ),
+        # Not in any study by default (--rows): the authors' code starts Q at V_max = 20.
+        Row(
+            "sr_sarsa_lambda_q0vmax",
+            "SR Sarsa(λ), Q0 = V_max",
+            "sarsa_lambda",
+            True,
+            {"q_init": 20.0},
+        ),
     )
 }
 

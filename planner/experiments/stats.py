@@ -82,8 +82,8 @@ class Interval:
         if not math.isfinite(self.mean):
             return "n/a"
         if not math.isfinite(self.half):
-            return f"{self.mean:.{digits}f}"
-        return f"{self.mean:.{digits}f} ± {self.half:.{digits}f}"
+            return f"{self.mean:,.{digits}f}"
+        return f"{self.mean:,.{digits}f} ± {self.half:,.{digits}f}"
 
     def as_dict(self) -> dict[str, float | int]:
         return {
