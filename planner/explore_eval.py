@@ -1,0 +1,355 @@
+"""Paired evaluation of the explorer (SR Sarsa(lambda) + directed exploration) against the
+classical searchers, on the same maps, start cells and obstacle streams (docs/EXPLORER.md).
+
+Protocol:
+
+- **Test maps**: ``planner.baselines.table.paper_maps(n_maps, seed, dynamic)`` (maps
+  ``sample_seeded(seed, i)``), map ``i`` searched with run seed ``run_seed(seed, i)``, exactly as
+  :func:`planner.baselines.table.classical_table`; so every searcher and the explorer start in
+  the same cell (``start_cell``) and meet the same moving obstacles (``spawn(run_seed, 3)``).
+  The explorer's own stream is ``spawn(run_seed, 2)``, the searchers' stream.
+- **One flight per map**, ``mission`` protocol (each patient found once), one cell per step,
+  4-neighbour sensing after every step, until all are found or the budget (10,000) is spent.
+  Steps are counted as :func:`planner.baselines.search.run_search` counts them.
+- **Pre-training**: ``K`` environments of the same distribution with the lifelong protocol
+  (:func:`planner.lifelong.run_lifelong`: the paper's SR Sarsa(lambda), 200 episodes x 200 steps,
+  ``paper`` protocol), maps ``sample_seeded(seed, PRETRAIN_OFFSET + k)`` (never a test map).
+  Its knowledge base gives the SR table ``H`` and the explorer's people prior. ``K = 0``: no SR.
+  The knowledge base is fixed during the test (maps stay independent, so pairs are).
+- **Scores** as the classical table: not found within the budget counts as the budget.
+- **Paired statistics**: per map differences ``explorer - other``, mean and 95% Student-t CI.
+
+``python -m planner.explore_eval --maps 200`` prints the tables (``--json FILE`` saves them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from planner.baselines.search import STREAM_OBSTACLES, STREAM_SEARCHER, start_cell
+from planner.baselines.table import classical_table, paper_maps, run_seed
+from planner.learners.explorer import ExplorerSettings, make_explorer, run_flight
+from planner.learners.settings import LearnerSettings
+from sim.grid import GridMap
+from sim.kernels import world_arrays
+from sim.rng import spawn
+
+PRETRAIN_OFFSET = 1_000_000  # pre-training maps: sample_seeded(seed, PRETRAIN_OFFSET + k)
+METRICS = ("steps_to_first", "steps_to_all", "found_fraction")
+
+
+@dataclass
+class FlightResult:
+    """One explorer flight, scored as :class:`planner.baselines.search.SearchResult`."""
+
+    steps_to_first: int  # -1 if none within the budget
+    found: int
+    steps_to_all: int  # -1 unless all found
+    bumps: int
+    steps: int
+    n_patients: int
+    start: int
+    env_return: float
+    shaped_return: float
+    path: np.ndarray | None = None
+    learner: Any = None  # the ExplorerLearner after the flight (Q, known map)
+    found_order: list[int] | None = None  # patient cells in the order found (record_path)
+
+
+def fly_explorer(
+    gridmap: GridMap,
+    seed: int,
+    sr: Any = None,
+    budget: int = 10_000,
+    explore: ExplorerSettings | None = None,
+    settings: LearnerSettings | None = None,
+    start: int | None = None,
+    record_path: bool = False,
+    prior: np.ndarray | None = None,
+) -> FlightResult:
+    """One search flight of a fresh explorer on ``gridmap`` with run seed ``seed`` (the same
+    start and obstacle stream as ``run_search(searcher, gridmap, budget, seed)``)."""
+    m = gridmap
+    s0 = start_cell(m, seed) if start is None else int(start)
+    agent = make_explorer(
+        m.n_states, settings, rng=spawn(seed, STREAM_SEARCHER), sr=sr, width=m.width,
+        height=m.height, explore=explore, dynamic=bool(m.dynamic), prior=prior,
+    )  # fmt: skip
+    wa = world_arrays(m)
+    path = np.zeros(budget + 1 if record_path else 0, dtype=np.int64)
+    first, n_found, all_t, bumps, steps, ret, shaped = run_flight(
+        agent.core, agent.ex, m.width, m.height, wa["obst"], wa["patient_of"], wa["found"],
+        wa["dyn_pos"], wa["no_go"], float(m.move_prob), spawn(seed, STREAM_OBSTACLES), s0,
+        int(budget), agent.learn, path,
+    )  # fmt: skip
+    order = None
+    if record_path:
+        path = path[: steps + 1].copy()
+        pats = {int(p) for p in m.patients}
+        order = []
+        for c in path.tolist():
+            if c in pats and c not in order:
+                order.append(c)
+    return FlightResult(int(first), int(n_found), int(all_t), int(bumps), int(steps),
+                        len(m.patients), s0, float(ret), float(shaped),
+                        path if record_path else None, agent, order)  # fmt: skip
+
+
+def pretrain(
+    n_envs: int,
+    seed: int = 0,
+    dynamic: bool = False,
+    learner: str = "explorer",
+    explore: ExplorerSettings | None = None,
+    budget: int = 10_000,
+    progress: Callable[[int, int, Any], None] | None = None,
+) -> Any:
+    """The knowledge base of ``n_envs`` lifelong pre-training environments (maps
+    ``sample_seeded(seed, PRETRAIN_OFFSET + k)``); ``None`` for 0.
+
+    ``learner="explorer"``: the lifelong protocol with the explorer (its own loop: each
+    environment one search flight with the SR table and prior of the knowledge base so far; its
+    :func:`~planner.learners.explorer.search_trajectory` then joins ``D*``).
+    ``learner="sarsa_lambda"``: :func:`planner.lifelong.run_lifelong` with the paper's SR
+    Sarsa(lambda) (200 episodes x 200 steps, ``paper`` protocol)."""
+    if n_envs <= 0:
+        return None
+    from sim.generator import paper_distribution
+
+    dist = paper_distribution(dynamic=True) if dynamic else paper_distribution()
+    if learner != "explorer":
+        from planner.lifelong import run_lifelong
+
+        res = run_lifelong(dist, n_envs=n_envs, learner=learner, use_sr=True, seed=seed,
+                           env_offset=PRETRAIN_OFFSET, keep_learners=False,
+                           progress=progress)  # fmt: skip
+        return res.kb
+    from planner.knowledge import KnowledgeBase, Trajectory
+    from planner.learners.explorer import search_trajectory
+    from sim.generator import map_hash
+
+    kb = KnowledgeBase(dist.width, dist.height)
+    for i in range(n_envs):
+        k = PRETRAIN_OFFSET + i
+        m = dist.sample_seeded(seed, k)
+        rs = run_seed(seed, k)
+        sr = sr_of(kb, m.width, m.height)
+        r = fly_explorer(m, rs, sr=sr, budget=budget, explore=explore, record_path=True)
+        st, ac, nx = search_trajectory(r.learner.known_map, r.start, r.found_order or [],
+                                       m.width, m.height)  # fmt: skip
+        kb.add(Trajectory(st, ac, nx, env_return=2.0 * len(r.found_order or []),
+                          source="pretrain", env_id=k, seed=rs, map_hash=map_hash(m),
+                          learner="explorer", protocol="paper", episode=0))  # fmt: skip
+        if progress is not None:
+            progress(i, n_envs, r)
+    return kb
+
+
+def sr_of(kb: Any, width: int, height: int) -> Any:
+    """The SR table of a knowledge base (None for none or an empty one)."""
+    if kb is None or len(kb) == 0:
+        return None
+    from planner.sr import SRHeuristic
+
+    return SRHeuristic.from_knowledge(kb, width, height)
+
+
+def censored(steps: Sequence[int] | np.ndarray, budget: int) -> np.ndarray:
+    """Steps with "not found" (-1) counted as the budget."""
+    x = np.asarray(steps, dtype=np.float64)
+    return np.where(x >= 0, x, float(budget))
+
+
+def mean_ci(x: np.ndarray) -> dict[str, float]:
+    """Mean and 95% Student-t half-width."""
+    from planner.experiments.stats import t975
+
+    x = np.asarray(x, dtype=np.float64)
+    n = int(x.shape[0])
+    if n == 0:
+        return {"mean": math.nan, "ci95": math.nan, "n": 0}
+    sd = float(x.std(ddof=1)) if n > 1 else 0.0
+    half = t975(n - 1) * sd / math.sqrt(n) if n > 1 else math.nan
+    return {"mean": float(x.mean()), "ci95": half, "n": n}
+
+
+def paired(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """Paired comparison of per-map values ``a`` and ``b`` (same maps, same order): mean of
+    ``a - b`` with its 95% Student-t CI, and the fraction of maps where ``a < b`` / ``a > b``."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"paired values differ in shape: {a.shape} vs {b.shape}")
+    d = a - b
+    out = mean_ci(d)
+    out["lo"] = out["mean"] - out["ci95"]
+    out["hi"] = out["mean"] + out["ci95"]
+    out["a_better"] = float(np.mean(d < 0)) if d.size else math.nan
+    out["b_better"] = float(np.mean(d > 0)) if d.size else math.nan
+    return out
+
+
+def _scores(first: np.ndarray, allt: np.ndarray, found: np.ndarray, npat: np.ndarray,
+            budget: int) -> dict[str, np.ndarray]:  # fmt: skip
+    return {
+        "steps_to_first": censored(first, budget),
+        "steps_to_all": censored(allt, budget),
+        "found_fraction": np.asarray(found, float) / np.maximum(np.asarray(npat, float), 1.0),
+    }
+
+
+def explorer_runs(
+    maps: Sequence[GridMap],
+    seeds: Sequence[int],
+    sr: Any = None,
+    budget: int = 10_000,
+    explore: ExplorerSettings | None = None,
+    settings: LearnerSettings | None = None,
+) -> dict[str, np.ndarray]:
+    """Per-map raw results of the explorer (``steps_to_first``/``steps_to_all`` -1 when not
+    found, ``found``, ``n_patients``, ``bumps``)."""
+    n = len(maps)
+    out = {k: np.zeros(n, dtype=np.int64)
+           for k in ("steps_to_first", "steps_to_all", "found", "n_patients", "bumps")}  # fmt: skip
+    prior = None
+    if sr is not None and maps:
+        from planner.learners.explorer import people_prior
+
+        xs = explore or ExplorerSettings()
+        prior = people_prior(sr, maps[0].width, maps[0].height, xs.prior_sigma, xs.prior_floor)
+    for i, (m, rs) in enumerate(zip(maps, seeds, strict=True)):
+        r = fly_explorer(m, rs, sr=sr, budget=budget, explore=explore, settings=settings,
+                         prior=prior)  # fmt: skip
+        out["steps_to_first"][i] = r.steps_to_first
+        out["steps_to_all"][i] = r.steps_to_all
+        out["found"][i] = r.found
+        out["n_patients"][i] = r.n_patients
+        out["bumps"][i] = r.bumps
+    return out
+
+
+def explore_table(
+    n_maps: int = 200,
+    seed: int = 0,
+    dynamic: bool = False,
+    budget: int = 10_000,
+    pretrain_envs: Sequence[int] = (0, 40),
+    searchers: Sequence[str] = ("oracle", "frontier", "lawnmower", "random_walk"),
+    explore: ExplorerSettings | None = None,
+    settings: LearnerSettings | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The paired table: explorer rows (one per pre-training size) and the classical searchers
+    on the same maps; per-metric mean/CI per row, and paired differences of every explorer row
+    against every searcher and against the explorer with the fewest pre-training environments.
+    """
+    maps = paper_maps(n_maps, seed, dynamic)
+    seeds = [run_seed(seed, i) for i in range(n_maps)]
+    say = progress or (lambda msg: None)
+    t0 = time.perf_counter()
+    classical = classical_table(maps=maps, seed=seed, dynamic=dynamic, budget=budget,
+                                searchers=searchers)  # fmt: skip
+    rows: dict[str, dict[str, np.ndarray]] = {}
+    for name in searchers:
+        pm = classical["per_map"][name]
+        npat = np.array([len(m.patients) for m in maps])
+        rows[name] = _scores(np.array(pm["steps_to_first"]), np.array(pm["steps_to_all"]),
+                             np.array(pm["found"]), npat, budget)  # fmt: skip
+    say(f"classical searchers: {time.perf_counter() - t0:.1f} s")
+    explorer_rows = []
+    for k in pretrain_envs:
+        t1 = time.perf_counter()
+        kb = pretrain(k, seed, dynamic)
+        sr = sr_of(kb, maps[0].width, maps[0].height)
+        t2 = time.perf_counter()
+        raw = explorer_runs(maps, seeds, sr=sr, budget=budget, explore=explore, settings=settings)
+        name = f"explorer_T{k}"
+        rows[name] = _scores(raw["steps_to_first"], raw["steps_to_all"], raw["found"],
+                             raw["n_patients"], budget)  # fmt: skip
+        explorer_rows.append(name)
+        t3 = time.perf_counter()
+        say(f"{name}: pre-training {t2 - t1:.1f} s, {n_maps} flights {t3 - t2:.1f} s")
+    summary = {r: {m: mean_ci(v[m]) for m in METRICS} for r, v in rows.items()}
+    pairs: dict[str, dict[str, dict[str, float]]] = {}
+    for e in explorer_rows:
+        for other in list(searchers) + [x for x in explorer_rows if x != e]:
+            pairs[f"{e} - {other}"] = {m: paired(rows[e][m], rows[other][m]) for m in METRICS}
+    return {
+        "settings": {
+            "n_maps": n_maps,
+            "seed": seed,
+            "dynamic": dynamic,
+            "budget": budget,
+            "pretrain_envs": list(pretrain_envs),
+            "searchers": list(searchers),
+            "explore": (explore or ExplorerSettings()).to_dict(),
+            "learner": (settings or LearnerSettings()).to_dict(),
+            "censoring": "not found within the budget counts as the budget",
+        },  # fmt: skip
+        "summary": summary,
+        "paired": pairs,
+        "per_map": {r: {m: v[m].tolist() for m in METRICS} for r, v in rows.items()},
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def format_explore_table(t: dict[str, Any]) -> str:
+    """Markdown: the rows, then the paired differences."""
+    st = t["settings"]
+    kind = "dynamic (50 moving obstacles)" if st["dynamic"] else "static (100 obstacles)"
+    lines = [
+        f"{st['n_maps']} paper maps, {kind}, budget {st['budget']}, mean ± 95% CI",
+        "",
+        "| searcher | steps to first | steps to all | found |",
+        "| --- | --- | --- | --- |",
+    ]
+    for r, s in t["summary"].items():
+        f, a, fr = s["steps_to_first"], s["steps_to_all"], s["found_fraction"]
+        lines.append(f"| {r} | {f['mean']:.1f} ± {f['ci95']:.1f} | {a['mean']:.1f} ± "
+                     f"{a['ci95']:.1f} | {100 * fr['mean']:.1f}% |")  # fmt: skip
+    lines += [
+        "",
+        "Paired differences (row - other, per map; negative steps = the explorer is faster):",
+        "",
+        "| pair | Δ steps to first [95% CI] | Δ steps to all [95% CI] | maps faster to first |",
+        "| --- | --- | --- | --- |",
+    ]
+    for pname, p in t["paired"].items():
+        f, a = p["steps_to_first"], p["steps_to_all"]
+        lines.append(f"| {pname} | {f['mean']:+.1f} [{f['lo']:+.1f}, {f['hi']:+.1f}] | "
+                     f"{a['mean']:+.1f} [{a['lo']:+.1f}, {a['hi']:+.1f}] | "
+                     f"{100 * f['a_better']:.0f}% |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m planner.explore_eval", description=__doc__.split("\n")[0]
+    )
+    ap.add_argument("--maps", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget", type=int, default=10_000)
+    ap.add_argument("--pretrain", type=int, nargs="+", default=[0, 40])
+    ap.add_argument("--dynamic", action="store_true", help="50 moving obstacles")
+    ap.add_argument("--json", default=None, help="write the full result here")
+    args = ap.parse_args(argv)
+    t = explore_table(args.maps, args.seed, args.dynamic, args.budget, args.pretrain,
+                      progress=lambda m: print(m, file=sys.stderr))  # fmt: skip
+    print(format_explore_table(t))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(t, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
