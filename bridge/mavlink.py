@@ -17,9 +17,10 @@ The planner is system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER). An autopi
 1 with a system id other than 0, 255 and 245 (ours and MAVSDK's); GCS, gimbal, ADS-B and onboard
 computer heartbeats are never taken for it.
 
-Receive path: one ``select`` on the socket, then every pending datagram/byte chunk is parsed
-with ``parse_buffer`` (which returns all packets in a buffer at once), instead of pymavlink's
-``recv_match`` which re-polls per message. Every packet, in and out, goes to the ``.tlog``.
+Receive path: one ``select`` on the socket, then every pending datagram is decoded in one pass
+(:mod:`bridge.fastdecode`; byte streams go through pymavlink's ``parse_buffer``), instead of
+pymavlink's ``recv_match`` which re-polls per message. Every packet, in and out, goes to the
+``.tlog``.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
 mavlink = mavutil.mavlink
 
 from bridge.errors import BridgeError  # noqa: E402
+from bridge.fastdecode import DatagramDecoder  # noqa: E402
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
@@ -173,6 +175,8 @@ class Link:
         self.mav.robust_parsing = True  # garbage on the wire becomes BAD_DATA, never an exception
         self.mav.set_send_callback(self._sent)
         self._stream = a.kind in ("tcp", "tcpin", "serial")
+        # datagrams hold whole frames: decode them in one pass (bridge.fastdecode)
+        self._datagrams = None if self._stream else DatagramDecoder(self.mav, mavlink)
 
     # -- sending --------------------------------------------------------------------------------
 
@@ -243,9 +247,12 @@ class Link:
             if not data:
                 break
             self.bytes_in += len(data)
-            msgs = self.mav.parse_buffer(data)
-            if msgs:
-                out.extend(msgs)
+            if self._datagrams is not None and self.mav.buf_len() == 0:
+                out.extend(self._datagrams.decode(data))
+            else:
+                msgs = self.mav.parse_buffer(data)
+                if msgs:
+                    out.extend(msgs)
         if not out:
             # bytes of a packet split across reads may complete only with the next chunk
             return out
