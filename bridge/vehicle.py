@@ -75,6 +75,7 @@ class BridgeSettings:
     command_timeout_s: float = 0.5  # wait for a COMMAND_ACK (MAVSDK: 0.5 s)
     command_retries: int = 4  # resends of an unanswered COMMAND_LONG
     stream_hz: float = 20.0  # PX4 setpoint stream (> 2 Hz required)
+    px4_prestream_s: float = 1.2  # PX4 wants > 1 s of stream before it enables OFFBOARD
     watchdog_s: float | None = 3.0  # pause the stream when the planner is silent this long
     climb_mps: float = 2.0
     settle_s: float = 0.0  # real vehicles: dwell after arrival before reading the senses

@@ -13,7 +13,8 @@ from sim.sitl.server import MockAutopilot  # noqa: E402
 
 W, H, CELL = 6, 5, 10.0
 GEO = GeoFrame(47.4, 8.5, 400.0, CELL, W, H)
-FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5, command_timeout_s=0.5)
+FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5, command_timeout_s=0.5,
+                      px4_prestream_s=0.3)
 
 
 def _map():

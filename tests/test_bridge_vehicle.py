@@ -143,7 +143,7 @@ def free_port():
 
 
 FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, max_retries=2,
-                      command_timeout_s=0.3)
+                      command_timeout_s=0.3, px4_prestream_s=0.2)
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
@@ -239,7 +239,8 @@ def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):
     port = free_port()
     ap = FakeAutopilot(port, "px4")
     ap.start()
-    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3)
+    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3,
+                       px4_prestream_s=0.3)
     v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, tlog=tmp_path / "p.tlog",
                         heartbeat_timeout_s=3.0, arm=True, settings=s)
     try:

@@ -3,7 +3,8 @@
 Bring-up, as PX4's offboard documentation asks: stream SET_POSITION_TARGET_LOCAL_NED (frame
 LOCAL_NED = 1, type_mask 0x9F8 = position + yaw) above 2 Hz *before* switching mode (PX4 refuses
 OFFBOARD without a live stream) and keep streaming *during* OFFBOARD (PX4 runs its offboard-loss
-failsafe when the stream stops for COM_OF_LOSS_T); then MAV_CMD_DO_SET_MODE (param1 =
+failsafe when the stream stops for COM_OF_LOSS_T; it enables offboard only after more than a
+second of stream: ``px4_prestream_s``, default 1.2 s); then MAV_CMD_DO_SET_MODE (param1 =
 CUSTOM_MODE_ENABLED, param2 = main mode 6), arm, and climb by holding a setpoint at the search
 altitude above the current position. The stream is a background thread at ``stream_hz``
 (20 Hz like MAVSDK) holding the latest target; ``goto_cell`` updates it.
@@ -14,6 +15,7 @@ AUTO.LOITER 0x3040000, RTL 0x5040000, LAND 0x6040000).
 
 from __future__ import annotations
 
+import time
 from typing import Any, ClassVar
 
 from bridge.errors import BridgeError
@@ -83,10 +85,13 @@ class PX4(Flavour):
         # hold the current horizontal position at the search altitude: the climb target
         self.stream.set_target(self.setpoint_message(n, e, -altitude_m, yaw))
         h.keepalive.kick()
-        # PX4 accepts OFFBOARD only with a live stream: let a few setpoints go out first
+        # PX4 enables offboard only after the stream has run for more than a second (PX4
+        # user guide, Offboard mode): stream for px4_prestream_s before asking for the mode
         start = self.stream.sent_setpoints
-        h.wait_until(lambda: self.stream.sent_setpoints - start >= 5, 2.0,
-                     "the setpoint stream to start")
+        t_end = time.monotonic() + h.settings.px4_prestream_s
+        h.wait_until(lambda: self.stream.sent_setpoints - start >= 3
+                     and time.monotonic() >= t_end,
+                     h.settings.px4_prestream_s + 2.0, "the setpoint stream to start")
         self.set_mode("OFFBOARD")
         self.ensure_armed(arm)
         h.wait_altitude(altitude_m, climb_timeout_s(altitude_m, h.settings.climb_mps,
