@@ -77,7 +77,7 @@ def grouped_bars(
 ) -> Path:
     """Bars per group for each series (mean over seeds, 95% error bars); published values, when
     given, as black markers on the matching bar."""
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(groups) * max(1, len(series)) / 2), 4.0))
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.6 * len(groups) * max(1, len(series)) + 3), 4.0))
     k = len(series)
     width = 0.8 / max(k, 1)
     x = np.arange(len(groups))
@@ -99,7 +99,7 @@ def grouped_bars(
     if title:
         ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

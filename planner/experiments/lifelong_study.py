@@ -241,6 +241,10 @@ def lifelong_figures(
                 if len(groups) > 1
                 else f"average {what} per {kind}",
                 {ROWS[rid].label: fn(res.data[id_of(g, rid)], key) for rid in rows},
+                # the paper's mean (Tables 2-3, text) as a dashed reference line
+                {ROWS[rid].label: paper(g.id, rid) for rid in rows}
+                if paper is not None and key == "env_return"
+                else None,
             )
             for g in groups
         ]

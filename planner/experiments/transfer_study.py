@@ -204,15 +204,16 @@ def transfer_summary(res: Results, configs: list[Config]) -> dict[str, Any]:
 
 
 def transfer_figure(
-    res: Results, items: list[tuple[Config, int, str]], name: str, title: str
+    res: Results, items: list[tuple[Config, int, str, dict | None]], name: str, title: str
 ) -> str:
-    """Steps to the first patient and found rate against T, one line per (config, case)."""
+    """Steps to the first patient and found rate against T, one line per (config, case); the
+    published values, when given, dashed in the same colour."""
     import matplotlib.pyplot as plt
 
     from planner.experiments.stats import band
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for c, ci, label in items:
+    for c, ci, label, paper in items:
         tv = np.array(c.params["t_values"])
         runs = res.data[c.id]
         f = np.stack([seed_first(runs, ci, ti, res.size.budget) for ti in range(len(tv))], 1)
@@ -221,13 +222,17 @@ def transfer_figure(
             m, lo, hi = band(a)
             (ln,) = ax.plot(tv, m, "o-", label=label)
             ax.fill_between(tv, lo, hi, color=ln.get_color(), alpha=0.2, lw=0)
+            if paper:
+                key = "first" if ax is axes[0] else "found"
+                pv = [np.nan if v is None else v for v in _paper_at(paper[key], list(tv))]
+                ax.plot(tv, pv, "x--", color=ln.get_color(), lw=1, label=f"{label} (paper)")
     axes[0].set_ylabel("steps to first patient (budget if none)")
     axes[1].set_ylabel("fraction of patients found")
     for ax in axes:
         ax.set_xlabel("pre-training environments T")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle(f"{title} (ours, 95% bands over seeds)", fontsize=11)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{title} (ours: solid, 95% bands over seeds; paper: dashed)", fontsize=11)
     fig.tight_layout()
     fig.savefig(res.out / name, dpi=110)
     plt.close(fig)

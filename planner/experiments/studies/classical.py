@@ -195,8 +195,7 @@ class ClassicalStudy(Study):
                 for key, _ in main:
                     iv = cells.get((env, key))
                     line.append(iv[metric].fmt(dig) if iv else "n/a")
-                    pk = "sr_sarsa_lambda" if key.startswith("sr_sarsa_lambda@") else key
-                    pv = TABLE10_CLASSICAL[env].get(pk, {}).get(metric)
+                    pv = TABLE10_CLASSICAL[env].get(_paper_key(key), {}).get(metric)
                     line.append(fmt_num(pv, dig))
                 lines.append(line)
         md = [
@@ -238,8 +237,19 @@ class ClassicalStudy(Study):
                 for key, lab in algos
             }
             name = f"classical_{metric}.png"
+            paper = {
+                lab: [TABLE10_CLASSICAL[env].get(_paper_key(key), {}).get(metric) for env in ENVS]
+                for key, lab in algos
+                if key in ("rrt", "apf", f"sr_sarsa_lambda@T{tmax}")
+            }
             grouped_bars(
-                res.out / name, list(ENVS), series, ylabel, title="Table 10 (ours)", log=log
+                res.out / name,
+                list(ENVS),
+                series,
+                ylabel,
+                title="Table 10 (ours; black marks: the paper)",
+                paper=paper,
+                log=log,
             )
             figs.append(name)
         md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
@@ -269,6 +279,11 @@ def _per_seed(res: Results, env: str, key: str, metric: str) -> list[float]:
                     f = seed_first if metric == "first" else None
                     return list(f(runs, 0, ti, b) if f else seed_found(runs, 0, ti))
     return []
+
+
+def _paper_key(key: str) -> str:
+    """Our algorithm key -> the key of TABLE10_CLASSICAL (the paper's SR Sarsa(λ) is T = 40)."""
+    return "sr_sarsa_lambda" if key == "sr_sarsa_lambda@T40" else key
 
 
 def _all_mean(a: np.ndarray) -> float:

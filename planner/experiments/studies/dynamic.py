@@ -90,7 +90,7 @@ class DynamicStudy(Study):
                 paper = pub if c.params["row"] == "sr_sarsa_lambda" else None
                 md.append(f"\n## {pub['title']}: {label}\n\n")
                 md.append(case_table(res, c, ci, paper))
-                items.append((c, ci, f"{pub['title'].split('.')[0]}: {label}"))
+                items.append((c, ci, f"{pub['title'].split('.')[0]}: {label}", paper))
         md.append("\n## Figure 10: SR learners over 40 dynamic environments\n\n")
         md.append(
             learner_table(

@@ -52,7 +52,9 @@ class StrategyStudy(Study):
                 title = SEARCH_TABLES[case["id"]]["title"]
                 md.append(f"\n## {title}: {ROWS[c.params['row']].label}\n\n")
                 md.append(case_table(res, c, ci, paper))
-                items.append((c, ci, f"{ROWS[c.params['row']].label}, {case['strategy']}-first"))
+                items.append(
+                    (c, ci, f"{ROWS[c.params['row']].label}, {case['strategy']}-first", paper)
+                )
         md.append(
             "\nTable 5 as published gives 13,560.5 steps at T = 20, more than the 10,000-step "
             "budget; we print it as published.\n"
