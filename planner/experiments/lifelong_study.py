@@ -82,6 +82,16 @@ def per_seed(runs: list[RunData], key: str) -> np.ndarray:
     return np.array([float(r[key].mean()) for r in runs])
 
 
+def h_per_step(runs: list[RunData]) -> np.ndarray:
+    """Per seed: the SR income per step, (shaped - environment return) / steps."""
+    return np.array(
+        [
+            float((r["shaped_return"] - r["env_return"]).sum() / max(1, r["steps"].sum()))
+            for r in runs
+        ]
+    )
+
+
 def episode_curves(runs: list[RunData], key: str) -> np.ndarray:
     """(seeds, episodes): the mean over environments of the i-th episode (paper's metric 1)."""
     return np.stack([r[key].mean(axis=0) for r in runs])
@@ -152,6 +162,7 @@ def summarise(res: Results, configs: list[Config]) -> dict[str, Any]:
             "row": c.params["row"],
             "env_return": mean_ci(per_seed(runs, "env_return")).as_dict(),
             "shaped_return": mean_ci(per_seed(runs, "shaped_return")).as_dict(),
+            "h_per_step": mean_ci(h_per_step(runs)).as_dict(),
             # the last quarter of the environments: what lifelong pre-training has bought
             "env_return_last_quarter": mean_ci(
                 [float(r["env_return"][-tail:].mean()) for r in runs]
@@ -176,6 +187,7 @@ def learner_table(res: Results, configs: list[Config], paper: Callable[[str], st
                 mean_ci(per_seed(runs, "shaped_return")).fmt(),
                 mean_ci([float(r["env_return"][0].mean()) for r in runs]).fmt(),
                 mean_ci([float(r["env_return"][-tail:].mean()) for r in runs]).fmt(),
+                mean_ci(h_per_step(runs)).fmt(3),
                 paper(c.params["row"]),
             )
         )
@@ -186,6 +198,7 @@ def learner_table(res: Results, configs: list[Config], paper: Callable[[str], st
             "shaped return (ours)",
             "env return, 1st env",
             "env return, last quarter of envs",
+            "SR income H per step",
             "paper",
         ],
         lines,

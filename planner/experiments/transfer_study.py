@@ -171,6 +171,23 @@ def case_table(res: Results, c: Config, ci: int, paper: dict[str, Any] | None) -
         lines.append(
             ["patients found rate (paper)"] + [fmt_num(v, 2) for v in _paper_at(paper["found"], tv)]
         )
+    # What pre-training bought, paired by seed (same test maps and learner stream at every T).
+    t0 = 0
+    f0, r0 = seed_first(runs, ci, t0, budget), seed_found(runs, ci, t0)
+    lines.append(
+        [f"Δ steps to first vs T = {tv[t0]} (ours, paired)"]
+        + [
+            "—" if ti == t0 else mean_ci(seed_first(runs, ci, ti, budget) - f0).fmt(1)
+            for ti in range(len(tv))
+        ]
+    )
+    lines.append(
+        [f"Δ found rate vs T = {tv[t0]} (ours, paired)"]
+        + [
+            "—" if ti == t0 else mean_ci(seed_found(runs, ci, ti) - r0).fmt(2)
+            for ti in range(len(tv))
+        ]
+    )
     return md_table(heads, lines)
 
 
