@@ -84,8 +84,8 @@ DISPLAY_NAMES = ("Sarsa(lambda)+explore", "SR Sarsa(lambda)+explore")
 XI_W, XI_H, XI_T, XI_EXPLORE, XI_DYNAMIC, XI_STALE, XI_FRESH, XI_FALLBACKS = range(8)
 N_XI = 8
 # xp: float slots
-XP_KAPPA, XP_GX, XP_EPS = range(3)
-N_XP = 3
+XP_KAPPA, XP_GX, XP_EPS, XP_MASS = range(4)
+N_XP = 4
 
 ExplorerState = namedtuple(
     "ExplorerState",
@@ -113,11 +113,12 @@ class ExplorerSettings:
 
     explore: bool = True
     kappa: float = 1000.0
-    gamma_x: float = 0.9
+    gamma_x: float = 0.85
     epsilon: float = 0.0
     prior_sigma: float = 2.0
     prior_floor: float = 0.05
     stale_after: int = 50
+    mass: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.kappa >= 0 and math.isfinite(self.kappa)):
@@ -251,14 +252,17 @@ def _best_target(ex, src: int) -> float:
     queue[0] = src
     head, tail = 0, 1
     best = 0.0
+    total = 0.0
+    mass = ex.xp[XP_MASS]
     while head < tail:
         c = queue[head]
         head += 1
         d = dist[c]
-        if gp[d] <= best:
+        if mass == 0.0 and gp[d] <= best:
             break
         if ex.visits[c] == 0:
             v = ex.prior[c] * gp[d]
+            total += v
             if v > best:
                 best = v
         for a in range(4):
@@ -268,7 +272,7 @@ def _best_target(ex, src: int) -> float:
             dist[nb] = d + 1
             queue[tail] = nb
             tail += 1
-    return best
+    return best + mass * total
 
 
 @njit(cache=True)
@@ -548,6 +552,7 @@ def new_explorer_state(
     xi[XI_STALE] = xs.stale_after
     xp = np.zeros(N_XP, dtype=np.float64)
     xp[XP_KAPPA], xp[XP_GX], xp[XP_EPS] = xs.kappa, xs.gamma_x, xs.epsilon
+    xp[XP_MASS] = xs.mass
     prior = np.asarray(prior, dtype=np.float64)
     if prior.shape != (n,):
         raise ValueError(f"prior has shape {prior.shape}, expected ({n},)")
