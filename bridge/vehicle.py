@@ -83,6 +83,8 @@ class BridgeSettings:
     position_timeout_s: float = 5.0  # wait for the first position report
     detector_component: int = DETECTOR_COMPONENT_ID
     setpoint_frame: str = "local"  # "local" (LOCAL_NED) or "global" (ArduPilot GLOBAL_INT)
+    use_home_offset: bool = True  # place the vehicle's local frame by HOME_POSITION/origin
+    home_timeout_s: float = 1.0  # how long prepare() waits for HOME_POSITION
     adjacent_only: bool = False  # refuse cells that are not the current one or a neighbour
 
     def __post_init__(self) -> None:
@@ -159,7 +161,10 @@ class Vehicle:
         self.custom_mode: int = int(hb.custom_mode)
         self.base_mode: int = int(hb.base_mode)
         self.autopilot_id: int = int(hb.autopilot)
-        self.position_ned: tuple[float, float, float] | None = None
+        self.position_ned: tuple[float, float, float] | None = None  # mission frame
+        # mission-frame NED of the vehicle's local-frame origin (its EKF origin)
+        self.local_offset: tuple[float, float] = (0.0, 0.0)
+        self.local_offset_source: str | None = None
         self._pos_count = 0
         self.yaw_rad: float | None = None
         self.battery_pct: int | None = None
@@ -195,6 +200,8 @@ class Vehicle:
             "COMMAND_ACK": self._on_command_ack,
             "STATUSTEXT": self._on_statustext,
             "SYS_STATUS": self._on_sys_status,
+            "HOME_POSITION": self._on_home_position,
+            "GPS_GLOBAL_ORIGIN": self._on_global_origin,
         }
         link.on_message = self._on_message
         self.keepalive = KeepAlive(self, rate_hz=self.settings.stream_hz,
@@ -257,8 +264,32 @@ class Vehicle:
 
     def _on_local_position(self, msg: Any) -> None:
         if self.settings.setpoint_frame == "local":
-            self.position_ned = (msg.x, msg.y, msg.z)
+            dn, de = self.local_offset
+            self.position_ned = (msg.x + dn, msg.y + de, msg.z)
             self._pos_count += 1
+
+    def _set_offset(self, north: float, east: float, source: str) -> None:
+        if not (self.settings.use_home_offset and self.settings.setpoint_frame == "local"):
+            return
+        # below lat/lon resolution (1e-7 deg ~ 1.1 cm) an offset is rounding noise
+        dn = north if abs(north) >= 0.05 else 0.0
+        de = east if abs(east) >= 0.05 else 0.0
+        self.local_offset = (dn, de)
+        self.local_offset_source = source
+
+    def _on_home_position(self, msg: Any) -> None:
+        # home in global and in the vehicle's local frame at once: the local origin follows
+        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
+        self._set_offset(n - msg.x, e - msg.y, "HOME_POSITION")
+
+    def _on_global_origin(self, msg: Any) -> None:
+        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
+        self._set_offset(n, e, "GPS_GLOBAL_ORIGIN")
+
+    def to_vehicle_ne(self, north: float, east: float) -> tuple[float, float]:
+        """Mission-frame (north, east) -> the vehicle's LOCAL_NED frame."""
+        dn, de = self.local_offset
+        return (north - dn, east - de)
 
     def _on_global_position(self, msg: Any) -> None:
         if self.settings.setpoint_frame == "global":
@@ -418,6 +449,7 @@ class Vehicle:
                               f"maximum of {self.safety.max_alt_m:g} m")
         self.altitude_m = float(altitude_m)
         self.keepalive.kick()
+        self._locate_local_frame()
         self.flavour.prepare(self.altitude_m, self.arm)
         assert self.position_ned is not None
         n, e, _ = self.position_ned
@@ -429,6 +461,20 @@ class Vehicle:
         self.cell = cell
         # centre on the cell: the arrival also makes the vehicle report its senses there
         self._fly(cell, from_cell=cell)
+
+    def _locate_local_frame(self) -> None:
+        """Ask for HOME_POSITION (MAV_CMD_REQUEST_MESSAGE) and wait briefly: a real vehicle's
+        local origin is where its EKF started, not the mission origin. Without an answer the
+        local origin is taken to be the mission origin (true for the mock)."""
+        s = self.settings
+        if not (s.use_home_offset and s.setpoint_frame == "local") or self.local_offset_source:
+            return
+        self.send(self.link.mav.command_long_encode(
+            self.target_system, self.target_component, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+            242.0, 0, 0, 0, 0, 0, 0))
+        end = time.monotonic() + s.home_timeout_s
+        while self.local_offset_source is None and (now := time.monotonic()) < end:
+            self.link.recv_batch(end - now)
 
     def goto_cell(self, x: int, y: int) -> CellOutcome:
         """One grid step (see the module docstring)."""

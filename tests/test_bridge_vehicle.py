@@ -27,7 +27,8 @@ class FakeAutopilot(threading.Thread):
     """Instant grid vehicle: follows setpoints in its setpoint mode, refuses obstacles with
     STATUSTEXT "target blocked", reports senses then position at arrival (INTERFACES.md)."""
 
-    def __init__(self, port, flavour, obstacles=(), patients=None, drop_setpoints=0):
+    def __init__(self, port, flavour, obstacles=(), patients=None, drop_setpoints=0,
+                 local_origin=(0.0, 0.0), start=(0, 0)):
         super().__init__(daemon=True)
         self.port, self.flavour = port, flavour
         self.obstacles = set(obstacles)
@@ -40,7 +41,9 @@ class FakeAutopilot(threading.Thread):
         self.sock.settimeout(0.05)
         self.armed = False
         self.mode = 0 if flavour == "ardupilot" else (4 << 16) | (3 << 24)
-        self.pos = [0.0, 0.0, 0.0]
+        # pos is in the mission frame; the vehicle's local frame starts at local_origin
+        self.origin = local_origin
+        self.pos = [start[1] * CELL, start[0] * CELL, 0.0]
         self.stop_evt = threading.Event()
         self.setpoints = 0
         self.commands = []
@@ -54,7 +57,13 @@ class FakeAutopilot(threading.Thread):
         self.send(self.mav.heartbeat_encode(2, ap, 1 | (128 if self.armed else 0), self.mode, 4))
 
     def position(self):
-        self.send(self.mav.local_position_ned_encode(0, *self.pos, 0, 0, 0))
+        x, y = self.pos[0] - self.origin[0], self.pos[1] - self.origin[1]
+        self.send(self.mav.local_position_ned_encode(0, x, y, self.pos[2], 0, 0, 0))
+
+    def home(self):
+        lat, lon, _ = GEO.ned_to_global(self.origin[0] + 3.0, self.origin[1] + 4.0)
+        self.send(self.mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                0, 3.0, 4.0, 0.0, [1, 0, 0, 0], 0, 0, 0))
 
     def senses(self):
         x, y = GEO.ned_to_cell(self.pos[0], self.pos[1])
@@ -88,6 +97,9 @@ class FakeAutopilot(threading.Thread):
                 if ok:
                     self.pos[2] = -m.param7
                     self.position()
+            elif m.command == 512 and int(m.param1) == 242:
+                self.ack(512)
+                self.home()
             else:
                 self.ack(m.command, 3)
             self.heartbeat()
@@ -100,14 +112,15 @@ class FakeAutopilot(threading.Thread):
             if self.drop_setpoints > 0:
                 self.drop_setpoints -= 1
                 return
-            c = GEO.ned_to_cell(m.x, m.y)
+            mx, my = m.x + self.origin[0], m.y + self.origin[1]
+            c = GEO.ned_to_cell(mx, my)
             if c in self.obstacles or not GEO.in_grid(*c):
                 self.send(self.mav.statustext_encode(4, b"target blocked"))
                 self.position()
                 return
             if self.flavour == "px4" and not self.armed:
                 return
-            self.pos = [m.x, m.y, m.z]
+            self.pos = [mx, my, m.z]
             self.senses()
             self.position()
 
@@ -273,7 +286,8 @@ def test_ardupilot_takeoff_command(tmp_path):
                         settings=FAST)
     try:
         v.prepare(12.0)
-        assert ap.commands[:3] == [176, 400, 22]  # GUIDED, arm, NAV_TAKEOFF
+        cmds = [c for c in ap.commands if c != 512]  # 512: REQUEST_MESSAGE HOME_POSITION
+        assert cmds[:3] == [176, 400, 22]  # GUIDED, arm, NAV_TAKEOFF
         v.finish("land")
         assert v.mode == "LAND"
     finally:
@@ -290,6 +304,28 @@ def test_refused_command_is_clear(tmp_path):
         v.wait_position()
         with pytest.raises(BridgeError, match="refused MAV_CMD_NAV_TAKEOFF: DENIED"):
             v.command(22, 0, 0, 0, 0, 0, 0, 10.0)  # not armed, not GUIDED
+    finally:
+        v.close()
+        ap.stop()
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_local_frame_placed_by_home_position(flavour):
+    # a real vehicle's local origin is where its EKF started: here 23 m north, 31 m east of
+    # the mission origin, the vehicle standing in cell (3, 2)
+    port = free_port()
+    ap = FakeAutopilot(port, flavour, local_origin=(23.0, 31.0), start=(3, 2))
+    ap.start()
+    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True,
+                        settings=FAST)
+    try:
+        v.prepare(10.0)
+        assert v.local_offset == pytest.approx((23.0, 31.0), abs=0.02)
+        assert v.local_offset_source == "HOME_POSITION"
+        assert v.cell == (3, 2)
+        o = v.goto_cell(4, 2)
+        assert o.moved and o.cell == (4, 2)
+        assert ap.pos[:2] == pytest.approx([20.0, 40.0], abs=0.05)  # mission frame, as asked
     finally:
         v.close()
         ap.stop()

@@ -6,12 +6,12 @@ MAV_CMD_NAV_TAKEOFF with param7 = altitude above home (accepted only in GUIDED, 
 ground) and wait until the altitude is reached. Position targets are never ACKed and never time
 out (a vehicle holds its last one).
 
-Setpoints: ``frame="local"`` (default) sends SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED (1,
-an offset from the EKF origin, assumed to be the mission origin), type_mask 0xDF8 (position
-only; ArduPilot then yaws as WP_YAW_BEHAVIOR says, and the bridge follows the real yaw from
-ATTITUDE when it maps proximity sensors). ``frame="global"`` sends
-SET_POSITION_TARGET_GLOBAL_INT, frame GLOBAL_RELATIVE_ALT_INT (6: lat/lon in degE7, altitude
-relative to home), for vehicles whose EKF origin is not the mission origin.
+Setpoints: ``setpoint_frame="local"`` (default) sends SET_POSITION_TARGET_LOCAL_NED, frame
+LOCAL_NED (1, an offset from the EKF origin, which the bridge places in the mission frame by
+HOME_POSITION), type_mask 0xDF8 (position only; ArduPilot then yaws as WP_YAW_BEHAVIOR says, and
+the bridge follows the real yaw from ATTITUDE when it maps proximity sensors).
+``setpoint_frame="global"`` sends SET_POSITION_TARGET_GLOBAL_INT, frame GLOBAL_RELATIVE_ALT_INT
+(6: lat/lon in degE7, altitude relative to home) and reads GLOBAL_POSITION_INT for arrival.
 
 Modes: heartbeat ``custom_mode`` is the Copter mode number (GUIDED 4, LOITER 5, RTL 6, LAND 9).
 """
@@ -51,10 +51,11 @@ class ArduPilot(Flavour):
                 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, TYPE_MASK_POS,
                 int(round(lat * 1e7)), int(round(lon * 1e7)), -down,
                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        ln, le = h.to_vehicle_ne(north, east)  # mission frame -> vehicle's local frame
         return h.link.mav.set_position_target_local_ned_encode(
             h.time_boot_ms(), h.target_system, h.target_component,
             MAV_FRAME_LOCAL_NED, TYPE_MASK_POS,
-            north, east, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            ln, le, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def prepare(self, altitude_m: float, arm: bool) -> None:
         h = self.host

@@ -66,10 +66,11 @@ class PX4(Flavour):
 
     def setpoint_message(self, north: float, east: float, down: float, yaw_rad: float) -> Any:
         h = self.host
+        ln, le = h.to_vehicle_ne(north, east)  # mission frame -> vehicle's local frame
         return h.link.mav.set_position_target_local_ned_encode(
             h.time_boot_ms(), h.target_system, h.target_component,
             mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_YAW,
-            north, east, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rad, 0.0)
+            ln, le, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rad, 0.0)
 
     def send_setpoint(self, north: float, east: float, down: float, yaw_rad: float) -> None:
         msg = self.setpoint_message(north, east, down, yaw_rad)
