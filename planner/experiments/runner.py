@@ -128,6 +128,7 @@ class StudyRun:
     wall_s: float
     run_s: float  # sum of the runs' own times (CPU-ish; > wall with several jobs)
     summary: dict[str, Any]
+    recorded_s: float = 0.0  # sum of every run's recorded time, including skipped ones
 
 
 def run_study(
@@ -158,11 +159,19 @@ def run_study(
         if progress:
             progress(done, len(specs))
     res = Results(study, out, size, protocol, list(seeds), configs)
+    recorded = 0.0  # the runs' own times as recorded in their files, resumed ones included
     for cfg in configs:
-        res.data[cfg.id] = [load_run(Path(s.path))[0] for s in specs if s.config == cfg.id]
+        res.data[cfg.id] = []
+        for s in specs:
+            if s.config == cfg.id:
+                data, meta = load_run(Path(s.path))
+                res.data[cfg.id].append(data)
+                recorded += float(meta.get("seconds", 0.0))
     summary = study.report(res)
     wall = time.perf_counter() - t0
-    info = StudyRun(study.name, out, len(specs), len(specs) - len(todo), wall, run_s, summary)
+    info = StudyRun(
+        study.name, out, len(specs), len(specs) - len(todo), wall, run_s, summary, recorded
+    )
     _write_json(out / "summary.json", {"study": study.name, "title": study.title, **summary})
     _write_json(
         out / "settings.json",
@@ -204,16 +213,42 @@ def _settings(
         "configs": [{"id": c.id, "params": c.params} for c in configs],
         "rows": {rid: ROWS[rid].__dict__ for rid in learner_settings},
         "learner_settings": learner_settings,
+        "distributions": _distributions(configs),
         "versions": versions(),
         "git": git_commit(),
         "executor": {"name": executor.name},
         "timing": {
             "wall_s": round(info.wall_s, 3),
             "runs_s": round(info.run_s, 3),
+            "all_runs_recorded_s": round(info.recorded_s, 3),
             "runs": info.n_runs,
             "skipped_existing": info.n_skipped,
         },
     }
+
+
+def _distributions(configs: list[Config]) -> dict[str, Any]:
+    """Every map distribution the configs name, resolved to all of its fields (so a default
+    changed later in sim.generator cannot silently change what a repeat run means)."""
+    from dataclasses import asdict
+
+    from planner.experiments.engine import distribution
+
+    found: list[dict[str, Any]] = []
+
+    def visit(o: Any) -> None:
+        if isinstance(o, dict):
+            for k, v in o.items():
+                if k in ("dist", "train", "test") and isinstance(v, dict) and v not in found:
+                    found.append(v)
+                visit(v)
+        elif isinstance(o, list):
+            for v in o:
+                visit(v)
+
+    for c in configs:
+        visit(c.params)
+    return {json.dumps(o, sort_keys=True): asdict(distribution(o)) for o in found}
 
 
 def _write_json(path: Path, obj: Any) -> None:
