@@ -112,7 +112,7 @@ class ExplorerSettings:
     """
 
     explore: bool = True
-    kappa: float = 1000.0
+    kappa: float = math.inf
     gamma_x: float = 0.85
     epsilon: float = 0.0
     prior_sigma: float = 2.0
@@ -121,8 +121,8 @@ class ExplorerSettings:
     mass: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (self.kappa >= 0 and math.isfinite(self.kappa)):
-            raise ValueError(f"kappa must be >= 0, got {self.kappa!r}")
+        if not self.kappa >= 0:
+            raise ValueError(f"kappa must be >= 0 (inf: lexicographic), got {self.kappa!r}")
         if not 0.0 < self.gamma_x < 1.0:
             raise ValueError(f"gamma_x must be in (0, 1), got {self.gamma_x!r}")
         if not 0.0 <= self.epsilon <= 1.0:
@@ -315,17 +315,32 @@ def ex_choose(st, ex, s: int, eps: float) -> int:
     kappa = ex.xp[XP_KAPPA]
     sc = np.empty(4, dtype=np.float64)
     ok = np.empty(4, dtype=np.bool_)
-    m = -np.inf
+    x_max = 0.0
     for a in range(4):
         ok[a] = xv[a] >= 0.0 or n_ok == 0  # boxed in: every move is a (forced) bump
-        sc[a] = q[s * 4 + a] + kappa * max(xv[a], 0.0)
         dec[DEC_Q0 + a] = q[s * 4 + a]
+        if ok[a] and xv[a] > x_max:
+            x_max = xv[a]
+    m = -np.inf
+    for a in range(4):
+        if math.isinf(kappa):
+            # lexicographic (kappa -> infinity): the best exploration moves, Q among them
+            if ok[a] and max(xv[a], 0.0) < x_max:
+                ok[a] = False
+            sc[a] = q[s * 4 + a]
+        else:
+            sc[a] = q[s * 4 + a] + kappa * max(xv[a], 0.0)
         if ok[a] and sc[a] > m:
             m = sc[a]
     u = uniform(st.rng)
     dec[DEC_U] = u
-    k_ok = n_ok if n_ok > 0 else 4
     if u < eps:
+        # a random move among all allowed ones (not only the best exploration moves)
+        k_ok = 0
+        for a in range(4):
+            ok[a] = xv[a] >= 0.0 or n_ok == 0
+            if ok[a]:
+                k_ok += 1
         pick = np.int64(randint(st.rng, k_ok))
         dec[DEC_EXPLORED] = 1.0
         dec[DEC_TIE] = -1.0
