@@ -241,6 +241,7 @@ class Vehicle:
             "gate_refusals": dict(self.gate_refusals), "vehicle_refusals": self.vehicle_refusals,
             "stream_setpoints": self.keepalive.sent_setpoints,
             "watchdog_pauses": self.keepalive.paused_by_watchdog,
+            "planner_stalls": self.keepalive.stalls,
             "ignored_msgs": self.ignored_msgs, "detection_msgs": self.detection_msgs,
         }
 
@@ -506,6 +507,7 @@ class Vehicle:
         blocked_before = self._blocked_events
         pos_before = self._pos_count
         recv = self.link.recv_batch
+        keepalive = self.keepalive
         t_send = time.monotonic()
         self.flavour.send_setpoint(n, e, d, yaw)
         self.setpoints_sent += 1
@@ -532,6 +534,7 @@ class Vehicle:
                     self.setpoints_sent += 1
                     deadline = now + timeout
                     continue
+                keepalive.last_kick = now  # inside a bridge call the planner is not stalled
                 recv(deadline - now)
         finally:
             self._in_transit = False

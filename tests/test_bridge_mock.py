@@ -1,6 +1,9 @@
 """End to end: the bridge flies the grid SITL mock (sim/sitl) over UDP loopback, both flavours."""
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +15,7 @@ from sim.grid import GridMap  # noqa: E402
 from sim.sitl.server import MockAutopilot  # noqa: E402
 
 W, H, CELL = 6, 5, 10.0
+MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
 GEO = GeoFrame(47.4, 8.5, 400.0, CELL, W, H)
 FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5, command_timeout_s=0.5,
                       px4_prestream_s=0.3)
@@ -71,9 +75,18 @@ def test_flight_against_mock(mock, tmp_path):
         assert v.mode == "RTL"
     finally:
         v.close()
-    recs = list(read_tlog(log))
+    reader = read_tlog(log)
+    recs = list(reader)
+    assert reader.error is None
     assert any(r.direction == "out" and r.msg.get_type() == "COMMAND_LONG" for r in recs)
     assert any(r.direction == "in" and r.msg.get_type() == "NAMED_VALUE_INT" for r in recs)
+    assert len(recs) == v.link.msgs_in + v.link.msgs_out  # every message, both directions
+    if flavour == "px4" and MAVLOGDUMP.exists():
+        out = subprocess.run([sys.executable, str(MAVLOGDUMP), "--types",
+                              "SET_POSITION_TARGET_LOCAL_NED,NAMED_VALUE_INT", str(log)],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        assert "PATIENT" in out.stdout and "type_mask : 2552" in out.stdout
 
 
 def test_vehicle_refusal_against_mock(mock):
@@ -95,3 +108,21 @@ def test_vehicle_refusal_against_mock(mock):
         assert o.moved and o.cell == (3, 0)
     finally:
         v.close()
+
+
+def test_ardupilot_global_frame_against_mock():
+    m = MockAutopilot(_map(), GEO, flavour="ardupilot", instant=True)
+    m.start_in_thread()
+    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5, setpoint_frame="global")
+    v = connect_vehicle(m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=s)
+    try:
+        v.prepare(20.0)
+        assert v.cell == (1, 0)
+        o = v.goto_cell(1, 1)
+        assert o.moved and o.cell == (1, 1)
+        o = v.goto_cell(1, 2)
+        assert o.moved and o.detections == [0]
+        assert m.counters.as_dict()["setpoints_accepted"] >= 2
+    finally:
+        v.close()
+        m.stop()

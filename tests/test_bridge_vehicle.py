@@ -329,3 +329,25 @@ def test_local_frame_placed_by_home_position(flavour):
     finally:
         v.close()
         ap.stop()
+
+
+def test_ardupilot_hold_when_planner_stalls():
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.start()
+    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3)
+    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True,
+                        settings=s)
+    try:
+        v.prepare(15.0)
+        v.goto_cell(1, 0)
+        n0 = ap.setpoints
+        time.sleep(0.8)  # the planner "stalls"
+        assert v.keepalive.stalls == 1 and v.flavour.stall_holds == 1
+        assert ap.setpoints == n0 + 1  # one hold at the current position, not a stream
+        assert ap.pos[:2] == pytest.approx([0.0, 10.0])
+        o = v.goto_cell(2, 0)  # the planner is back
+        assert o.moved
+    finally:
+        v.close()
+        ap.stop()

@@ -57,6 +57,17 @@ class ArduPilot(Flavour):
             MAV_FRAME_LOCAL_NED, TYPE_MASK_POS,
             ln, le, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
+    def on_planner_stall(self) -> None:
+        # position targets never time out: replace the last one by the current position
+        h = self.host
+        p = h.position_ned
+        if p is None or h.altitude_m is None or h.custom_mode != self.modes["GUIDED"]:
+            return
+        self.stall_holds += 1
+        self.send_setpoint(p[0], p[1], -h.altitude_m, h.geo.yaw_rad)
+
+    stall_holds = 0
+
     def prepare(self, altitude_m: float, arm: bool) -> None:
         h = self.host
         if not h.armed and not arm:

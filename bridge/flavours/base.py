@@ -86,6 +86,10 @@ class Flavour:
 
     hold_mode: ClassVar[str] = ""
 
+    def on_planner_stall(self) -> None:
+        """Called once (from the keep-alive thread) when the planner has been silent for
+        ``watchdog_s``. PX4: nothing; the paused stream lets its offboard-loss failsafe act."""
+
     def close(self) -> None:
         """Stop background activity (streams)."""
 
@@ -101,9 +105,11 @@ class KeepAlive(threading.Thread):
     """Background sender: our GCS heartbeat at 1 Hz and, when ``target`` is set, the current
     position setpoint at ``rate_hz`` (PX4 needs > 2 Hz before and during OFFBOARD).
 
-    Watchdog (issue 5): the planner calls :meth:`kick` on every step; when it has been silent
-    for ``watchdog_s`` the setpoint stream pauses, so the autopilot's own offboard-loss failsafe
-    takes over from a stalled planner. Heartbeats continue (the link itself is fine).
+    Watchdog (issue 5): every bridge call kicks it; when the planner has been silent for
+    ``watchdog_s`` the setpoint stream pauses, so PX4's own offboard-loss failsafe takes over
+    from a stalled planner, and the flavour's ``on_planner_stall`` runs once (ArduPilot, whose
+    position targets never time out: a hold at the current position). Heartbeats continue (the
+    link itself is fine).
     """
 
     def __init__(self, host: Vehicle, rate_hz: float = 20.0, watchdog_s: float | None = 3.0):
@@ -117,6 +123,8 @@ class KeepAlive(threading.Thread):
         self.last_kick = time.monotonic()
         self.sent_setpoints = 0
         self.paused_by_watchdog = 0  # periods skipped because the planner was silent
+        self.stalls = 0  # times the planner went silent for watchdog_s
+        self._stalled = False
 
     def set_target(self, msg: Any) -> None:
         with self._lock:
@@ -140,15 +148,33 @@ class KeepAlive(threading.Thread):
                 with self._lock:
                     target = self._target
                 if target is None:
+                    self._check_stall(now)
                     continue
                 if self.watchdog_s is not None and now - self.last_kick > self.watchdog_s:
                     self.paused_by_watchdog += 1
+                    if not self._stalled:
+                        self._stalled = True
+                        self.stalls += 1
+                        self.host.flavour.on_planner_stall()
                     continue
+                self._stalled = False
                 self.host.send(target)
                 self.sent_setpoints += 1
             except Exception:  # a closing socket must not kill the process with a traceback
                 if self.host.link.closed:
                     return
+
+    def _check_stall(self, now: float) -> None:
+        # no stream (ArduPilot): the watchdog still tells the flavour once per stall
+        if self.watchdog_s is None:
+            return
+        if now - self.last_kick > self.watchdog_s:
+            if not self._stalled:
+                self._stalled = True
+                self.stalls += 1
+                self.host.flavour.on_planner_stall()
+        else:
+            self._stalled = False
 
     def stop(self) -> None:
         self._stop_evt.set()
