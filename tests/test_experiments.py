@@ -133,6 +133,17 @@ def test_same_seed_same_numbers_on_any_executor(tmp_path: Path) -> None:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
 
 
+def test_an_extra_learner_row_is_one_argument(tmp_path: Path) -> None:
+    st = get_study("strategy")
+    run_study(st, tmp_path, [0], QUICK, "paper", SerialExecutor(),
+              rows=("sr_sarsa_lambda", "sarsa_lambda"))  # fmt: skip
+    md = (tmp_path / "report.md").read_text()
+    assert "Depth-first exploration (static): SR Sarsa(λ)" in md
+    assert "Depth-first exploration (static): Sarsa(λ)" in md
+    with open(tmp_path / "searches.csv", newline="") as fh:
+        assert {r["row"] for r in csv.DictReader(fh)} == {"sr_sarsa_lambda", "sarsa_lambda"}
+
+
 def test_cli_runs_a_study_and_rejects_bad_input(tmp_path: Path, capsys) -> None:
     out = tmp_path / "t"
     assert cli_main(["experiment", "traces", "--quick", "--seeds", "1", "--out", str(out),

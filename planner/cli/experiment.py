@@ -66,7 +66,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     from planner.experiments import STUDIES, get_study
     from planner.experiments.executor import make_executor
-    from planner.experiments.rows import get_row
+    from planner.experiments.rows import available_learners, get_row
     from planner.experiments.runner import run_study
     from planner.experiments.sizes import PAPER, QUICK, QUICK_SEEDS
 
@@ -79,8 +79,11 @@ def run(args: argparse.Namespace) -> int:
     rows = None
     if args.rows:
         rows = tuple(r.strip() for r in args.rows.split(",") if r.strip())
+        known = available_learners()
         for r in rows:
-            get_row(r)
+            row = get_row(r)
+            if known is not None and row.learner not in known:
+                raise user_error("--rows", r, f"learner {row.learner!r} is not in this build")
     for st in studies:
         if args.protocol is not None and args.protocol not in st.protocols:
             raise user_error("--protocol", args.protocol, f"study {st.name} takes {st.protocols}")
