@@ -26,6 +26,7 @@ bump), so the senses sent at arrival already show the world the next decision fa
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -268,6 +269,7 @@ class Autopilot:
             66: self._on_request_data_stream,
             43: self._on_mission_request_list,
             111: self._on_timesync,
+            110: self._on_ftp,
         }
 
     # ------------------------------------------------------------------------------ geometry
@@ -814,6 +816,23 @@ class Autopilot:
     def _on_timesync(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our clock, echoing theirs
             self.outbox.append((self.ap.msg("TIMESYNC", time.monotonic_ns(), msg.ts1), src))
+
+    def _on_ftp(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
+        # No files on the mock. Answer every MAVLink FTP request at once (ACK for session
+        # resets, NAK "unknown command" otherwise): MAVProxy then falls back to
+        # PARAM_REQUEST_LIST right away instead of after its FTP timeouts (about 11 s).
+        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, 1):
+            return
+        req = bytes(msg.payload[:12])
+        seq, session, opcode = struct.unpack_from("<HBB", req)
+        if opcode in (1, 2):  # TerminateSession, ResetSessions
+            reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, 128, 0, opcode, 0, 0, 0)
+        else:
+            reply = struct.pack("<HBBBBBBIB", (seq + 1) & 0xFFFF, session, 129, 1, opcode, 0,
+                                0, 0, 7)  # ERR_UnknownCommand
+        payload = list(reply) + [0] * (251 - len(reply))
+        self.outbox.append((self.ap.msg("FILE_TRANSFER_PROTOCOL", 0, fr.sysid, fr.compid,
+                                        payload), src))
 
     # ------------------------------------------------------------------------------ setpoints
 

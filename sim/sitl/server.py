@@ -174,6 +174,8 @@ class MockAutopilot:
                 if self.rx_filter is not None:
                     data = self.rx_filter(data, addr, now)
                 if data:
+                    if addr not in peers:  # a new client: tell it who we are now, not in 1 s
+                        ap.outbox.append((ap._heartbeat(), addr))
                     peers[addr] = now
                     ap.receive(data, addr, now)
             if now >= deadline:
