@@ -61,6 +61,11 @@ from bridge.tlog import TlogWriter
 _RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                  4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 BLOCKED_TEXT = "target blocked"
+# state that only the autopilot itself may set; proximity and detections may come from any
+# component of the vehicle (companion computers run obstacle sensors and the detector)
+_AUTOPILOT_ONLY = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+                             "ATTITUDE", "COMMAND_ACK", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
+                             "SYS_STATUS"})
 
 
 @dataclass(frozen=True)
@@ -254,9 +259,14 @@ class Vehicle:
         if msg.get_srcSystem() != self.sysid:
             self.ignored_msgs += 1  # another vehicle or a GCS on the same link
             return
-        h = self._dispatch.get(msg.get_type())
-        if h is not None:
-            h(msg)
+        t = msg.get_type()
+        h = self._dispatch.get(t)
+        if h is None:
+            return
+        if t in _AUTOPILOT_ONLY and msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            self.ignored_msgs += 1  # e.g. a companion computer's own position estimate
+            return
+        h(msg)
 
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
@@ -328,12 +338,14 @@ class Vehicle:
         self.found.setdefault(pid, cell)
 
     def _on_command_ack(self, msg: Any) -> None:
-        self._acks[int(msg.command)] = msg
+        # an ACK addressed to another GCS on a shared link is not ours (0 = not filled in)
+        if getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem):
+            self._acks[int(msg.command)] = msg
 
     def _on_statustext(self, msg: Any) -> None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
         self.statustexts.append((time.monotonic(), int(msg.severity), text))
-        if BLOCKED_TEXT in text.lower():
+        if BLOCKED_TEXT in text.lower() and msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
             self._blocked_events += 1
 
     def _on_sys_status(self, msg: Any) -> None:
