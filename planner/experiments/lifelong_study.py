@@ -21,7 +21,7 @@ from planner.experiments.rows import COST, ROWS, get_row
 from planner.experiments.sizes import Size
 from planner.experiments.stats import mean_ci
 from planner.experiments.study import Config, Results, RunData, Study
-from planner.experiments.tables import fmt_num, md_table, write_csv
+from planner.experiments.tables import fmt_num, md_table, write_csv_blocks
 
 EPISODE_COLUMNS = (
     "group",
@@ -103,53 +103,44 @@ def env_curves(runs: list[RunData], key: str) -> np.ndarray:
 
 
 def write_lifelong_csvs(res: Results, configs: list[Config]) -> None:
-    def ep_rows():
+    def runs():
         for c in configs:
-            g, rid = c.params["group"], c.params["row"]
             for seed, r in zip(res.seeds, res.data[c.id], strict=True):
-                ne, nep = r["env_return"].shape
-                for k in range(ne):
-                    for i in range(nep):
-                        yield (
-                            g,
-                            rid,
-                            seed,
-                            k,
-                            i,
-                            r["env_return"][k, i],
-                            r["shaped_return"][k, i],
-                            r["steps"][k, i],
-                            r["first_find"][k, i],
-                            r["patients_found"][k, i],
-                        )
+                yield c.params["group"], c.params["row"], seed, r
 
-    def env_rows():
-        for c in configs:
-            g, rid = c.params["group"], c.params["row"]
-            for seed, r in zip(res.seeds, res.data[c.id], strict=True):
-                for k in range(r["env_return"].shape[0]):
-                    yield (
-                        g,
-                        rid,
-                        seed,
-                        k,
-                        r["env_return"][k].mean(),
-                        r["shaped_return"][k].mean(),
-                        r["best_return"][k],
-                    )
+    def ep_blocks():
+        for g, rid, seed, r in runs():
+            ne, nep = r["env_return"].shape
+            yield {
+                "group": g, "row": rid, "seed": seed,
+                "env": np.repeat(np.arange(ne), nep), "episode": np.tile(np.arange(nep), ne),
+                "env_return": r["env_return"], "shaped_return": r["shaped_return"],
+                "steps": r["steps"], "first_find_step": r["first_find"],
+                "patients_found": r["patients_found"],
+            }  # fmt: skip
 
-    def curve_rows():
-        for c in configs:
-            g, rid = c.params["group"], c.params["row"]
-            for seed, r in zip(res.seeds, res.data[c.id], strict=True):
-                e, s = r["env_return"].mean(axis=0), r["shaped_return"].mean(axis=0)
-                for i in range(e.shape[0]):
-                    yield (g, rid, seed, i, e[i], s[i])
+    def curve_blocks():
+        for g, rid, seed, r in runs():
+            nep = r["env_return"].shape[1]
+            yield {
+                "group": g, "row": rid, "seed": seed, "episode": np.arange(nep),
+                "mean_env_return": r["env_return"].mean(axis=0),
+                "mean_shaped_return": r["shaped_return"].mean(axis=0),
+            }  # fmt: skip
 
-    write_csv(res.out / "episodes.csv", EPISODE_COLUMNS, ep_rows())
+    def env_blocks():
+        for g, rid, seed, r in runs():
+            yield {
+                "group": g, "row": rid, "seed": seed, "env": np.arange(r["env_return"].shape[0]),
+                "mean_env_return": r["env_return"].mean(axis=1),
+                "mean_shaped_return": r["shaped_return"].mean(axis=1),
+                "best_env_return": r["best_return"],
+            }  # fmt: skip
+
+    write_csv_blocks(res.out / "episodes.csv", EPISODE_COLUMNS, ep_blocks())
     # the per-episode curves (mean over environments): small enough to keep with the report
-    write_csv(res.out / "episode_curves.csv", CURVE_COLUMNS, curve_rows())
-    write_csv(res.out / "environments.csv", ENV_COLUMNS, env_rows())
+    write_csv_blocks(res.out / "episode_curves.csv", CURVE_COLUMNS, curve_blocks())
+    write_csv_blocks(res.out / "environments.csv", ENV_COLUMNS, env_blocks())
 
 
 def summarise(res: Results, configs: list[Config]) -> dict[str, Any]:

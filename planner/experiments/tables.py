@@ -21,6 +21,30 @@ def write_csv(path: Path, columns: Sequence[str], rows: Iterable[Sequence[Any]])
     return n
 
 
+def write_csv_blocks(path: Path, columns: Sequence[str], blocks: Iterable[dict[str, Any]]) -> int:
+    """Like :func:`write_csv` for large numeric tables: each block maps every column to a
+    1-D array or a scalar (repeated). Converted by numpy (shortest round-trip repr for floats,
+    as Python's); about 6x faster than the row-by-row writer. Returns row count."""
+    import numpy as np
+
+    n_rows = 0
+    with open(path, "w", newline="") as fh:
+        fh.write(",".join(columns) + "\n")
+        for block in blocks:
+            n = max(int(np.size(v)) for v in block.values() if np.ndim(v) > 0)
+            cols = []
+            for c in columns:
+                v = block[c]
+                if np.ndim(v) == 0:
+                    cols.append([str(_cell(v))] * n)
+                else:
+                    cols.append(np.asarray(v).reshape(-1).astype(str).tolist())
+            fh.write("\n".join(map(",".join, zip(*cols, strict=True))))
+            fh.write("\n")
+            n_rows += n
+    return n_rows
+
+
 def _cell(v: Any) -> Any:
     if hasattr(v, "item"):  # numpy scalar
         v = v.item()
