@@ -18,7 +18,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as ml  # noqa: E402
 
 from bridge.geo import GeoFrame  # noqa: E402
-from sim.sitl import MockAutopilot  # noqa: E402
+from sim.sitl import Link, MockAutopilot  # noqa: E402
 from sim.textmap import parse_map  # noqa: E402
 
 PICTURE = """
@@ -245,3 +245,37 @@ def test_mavproxy_connects_shows_mode_and_loads_parameters(world, tmp_path, flav
     text = out.decode(errors="replace")
     assert "Detected vehicle 1:1" in text and f"Mode {mode}" in text, text
     assert "Received 12 parameters" in text, text
+
+
+class DelayLink(Link):
+    """Holds every datagram back 80 ms: the fault-injection hook (issue 5 builds on it)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        super().__init__(sock)
+        self.held: list[tuple[float, bytes, tuple[str, int]]] = []
+
+    def send(self, data: bytes, addr: tuple[str, int], now: float) -> None:
+        self.held.append((now + 0.08, data, addr))
+
+    def poll(self, now: float) -> None:
+        while self.held and self.held[0][0] <= now:
+            _, data, addr = self.held.pop(0)
+            super().send(data, addr, now)
+
+    def next_deadline(self) -> float:
+        return self.held[0][0] if self.held else float("inf")
+
+
+def test_link_hook_delays_datagrams(world):
+    mk = MockAutopilot(*world, flavour="ardupilot", link_factory=DelayLink)
+    port = mk.start_in_thread()
+    try:
+        c = client(port)
+        assert c.wait_heartbeat(timeout=3) is not None
+        t = time.monotonic()
+        c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert ack(c, 400) == 0
+        assert 0.07 <= time.monotonic() - t < 0.5
+        c.close()
+    finally:
+        mk.stop()

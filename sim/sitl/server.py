@@ -1,17 +1,19 @@
 """The mock's UDP side: a socket loop around :class:`sim.sitl.autopilot.Autopilot`.
 
 Addressing works like ArduPilot SITL's ``udpin``: the mock binds a local port and answers
-whoever talks to it (every peer heard from in the last ``peer_timeout_s``; clients connect with
-``udpout:HOST:PORT``, MAVSDK with ``udpout://HOST:PORT``). ``out`` adds fixed ``udpout``
-destinations, so a ground station listening on 14550 sees the vehicle without sending first.
+whoever talks to it (the last peer heard from, and every other one heard from in the last
+``peer_timeout_s``); clients connect with ``udpout:HOST:PORT``, MAVSDK with
+``udpout://HOST:PORT``. ``out`` adds fixed ``udpout`` destinations, so a ground station
+listening on 14550 sees the vehicle without sending first.
 Acks, parameters and requested messages go to the requester; heartbeats, streams and arrival
 messages go to every peer.
 
 The send path is a :class:`Link`: frames queued by the autopilot are grouped into datagrams per
 destination (in order, at most ``max_datagram`` bytes each) and handed to ``Link.send``. Fault
 injection (loss, latency, duplication, reordering, link drops) replaces the link with one that
-filters, delays or repeats datagrams; ``Link.poll`` is called every loop turn for the delayed
-ones. ``rx_filter`` does the same on the receive side.
+filters, delays or repeats datagrams (``MockAutopilot(..., link_factory=MyLink)``);
+``Link.poll`` runs every loop turn and ``Link.next_deadline`` wakes the loop for delayed ones.
+``rx_filter(data, addr, now) -> data | None`` does the same on the receive side.
 """
 
 from __future__ import annotations
@@ -93,15 +95,18 @@ class MockAutopilot:
         sysid: int = 1,
         peer_timeout_s: float = 10.0,
         max_datagram: int = 1400,
+        link_factory: Callable[[socket.socket], Link] | None = None,
         **options: Any,
     ) -> None:
         self._ctor = dict(gridmap=gridmap, geo=geo, flavour=flavour, instant=instant,
                           speed_mps=speed_mps, seed=seed, sysid=sysid,
-                          peer_timeout_s=peer_timeout_s, max_datagram=max_datagram, **options)
+                          peer_timeout_s=peer_timeout_s, max_datagram=max_datagram,
+                          link_factory=link_factory, **options)
         self.autopilot = Autopilot(gridmap, geo, flavour=flavour, instant=instant,
                                    speed_mps=speed_mps, seed=seed, sysid=sysid, **options)
         self.peer_timeout_s = peer_timeout_s
         self.max_datagram = max_datagram
+        self.link_factory = link_factory or Link
         self.sock: socket.socket | None = None
         self.link: Link | None = None
         self.rx_filter: Callable[[bytes, Addr, float], bytes | None] | None = None
@@ -135,7 +140,7 @@ class MockAutopilot:
             raise OSError(f"cannot bind the mock to {host}:{port}: {exc.strerror}") from exc
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock = s
-        self.link = Link(s)
+        self.link = self.link_factory(s)
         self.host, self.port = s.getsockname()[0], s.getsockname()[1]
         self.out_addrs = [parse_address(o) for o in (out or [])]
         return self.port
@@ -187,9 +192,13 @@ class MockAutopilot:
 
     def _destinations(self, now: float) -> list[Addr]:
         peers = self.peers
-        if len(peers) > 1 or (peers and now - next(iter(peers.values())) > self.peer_timeout_s):
+        if len(peers) > 1:
+            # forget peers silent for peer_timeout_s, but never the last one heard: like SITL's
+            # udpin, a client that only listens (pymavlink scripts send no heartbeats) keeps
+            # getting telemetry
+            newest = max(peers.values())
             for a, t in list(peers.items()):
-                if now - t > self.peer_timeout_s:
+                if now - t > self.peer_timeout_s and t != newest:
                     del peers[a]
         if not self.out_addrs:
             return list(peers)
