@@ -113,9 +113,9 @@ class ExplorerSettings:
 
     explore: bool = True
     kappa: float = math.inf
-    gamma_x: float = 0.85
+    gamma_x: float = 0.9
     epsilon: float = 0.0
-    prior_sigma: float = 2.0
+    prior_sigma: float = 3.0
     prior_floor: float = 0.05
     stale_after: int = 50
     mass: float = 0.0
@@ -162,24 +162,30 @@ def expert_sinks(sr: Any, width: int, height: int) -> np.ndarray:
     return np.maximum(inflow - outflow, 0.0)
 
 
+def _gauss_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian smoothing of a 2-D array, zero outside the grid."""
+    r = int(math.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    pad = np.pad(a, r)
+    tmp = np.array([np.convolve(row, k, mode="valid") for row in pad])
+    return np.array([np.convolve(col, k, mode="valid") for col in tmp.T]).T
+
+
 def people_prior(
-    sr: Any, width: int, height: int, sigma: float = 2.0, floor: float = 0.05
+    sr: Any, width: int, height: int, sigma: float = 3.0, floor: float = 0.05
 ) -> np.ndarray:
     """The bonus ``g`` of each cell (``float64[W*H]``, max 1): the experts' end cells (weighted
     ``log(1 + trips)`` so one patient visited 20 times in an episode does not drown the rest),
-    smoothed by a Gaussian of ``sigma`` cells, floored at ``floor``. All ones without SR."""
+    smoothed by a Gaussian of ``sigma`` cells with edge correction (divided by the kernel mass
+    inside the grid, so cells by the border, where people often are, are not discounted),
+    floored at ``floor``. All ones without SR (or with no end cell in it)."""
     n = width * height
     sinks = expert_sinks(sr, width, height)
     if not sinks.any():
         return np.ones(n, dtype=np.float64)
     wts = np.log1p(sinks).reshape(height, width)
     if sigma > 0:
-        r = int(math.ceil(3 * sigma))
-        k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
-        pad = np.pad(wts, r)
-        # separable Gaussian: rows then columns (zero outside the grid)
-        tmp = np.array([np.convolve(row, k, mode="valid") for row in pad])
-        wts = np.array([np.convolve(col, k, mode="valid") for col in tmp.T]).T
+        wts = _gauss_smooth(wts, sigma) / _gauss_smooth(np.ones_like(wts), sigma)
     g = wts.reshape(n) / wts.max()
     return np.maximum(g, floor)
 
