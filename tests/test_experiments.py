@@ -34,6 +34,7 @@ EXPECTED = {
     "strategy": ["searches.csv", "pretraining.csv"],
     "dynamic": ["searches.csv", "pretraining.csv", "episodes.csv", "environments.csv"],
     "classical": ["searches.csv", "pretraining.csv", "classical.csv"],
+    "q0-vmax": ["episodes.csv", "episode_curves.csv", "environments.csv"],
 }
 
 

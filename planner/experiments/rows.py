@@ -23,6 +23,8 @@ class Row:
     settings: dict[str, Any] = field(default_factory=dict)
 
 
+Q0VMAX = {"q_init": 20.0}
+
 ROWS: dict[str, Row] = {
     r.id: r
     for r in (
@@ -51,14 +53,11 @@ ROWS: dict[str, Row] = {
             True,
             {"traces": "replacing"},
         ),
-        # Not in any study by default (--rows): the authors' code starts Q at V_max = 20.
-        Row(
-            "sr_sarsa_lambda_q0vmax",
-            "SR Sarsa(λ), Q0 = V_max",
-            "sarsa_lambda",
-            True,
-            {"q_init": 20.0},
-        ),
+        # Side study q0-vmax: the authors' code starts Q at V_max = R_max / (1 - gamma) = 20.
+        Row("sr_sarsa_lambda_q0vmax", "SR Sarsa(λ), Q0 = V_max", "sarsa_lambda", True, Q0VMAX),
+        Row("sarsa_lambda_q0vmax", "Sarsa(λ), Q0 = V_max", "sarsa_lambda", False, Q0VMAX),
+        Row("dyna_q_q0vmax", "Dyna-Q, Q0 = V_max", "dyna_q", False, Q0VMAX),
+        Row("ms_sarsa_q0vmax", "MS Sarsa, Q0 = V_max", "nstep_sarsa", False, Q0VMAX),
     )
 }
 
