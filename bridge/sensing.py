@@ -65,7 +65,7 @@ def parse_distance_sensor(
     """One DISTANCE_SENSOR -> (action index, blocked) or None if it says nothing about a
     neighbour (unknown orientation, diagonal direction)."""
     body = _ORIENTATION_DEG.get(int(msg.orientation))
-    if body is None:  # up/down/pitch orientations: not a horizontal neighbour
+    if body is None or not math.isfinite(yaw_rad):  # up/down/pitch: not a horizontal neighbour
         return None
     action = direction_to_action(body_to_grid_deg(body, yaw_rad, heading_deg))
     if action is None:
@@ -80,11 +80,14 @@ def parse_obstacle_distance(
     msg: Any, cell_m: float, yaw_rad: float, heading_deg: float
 ) -> list[bool | None]:
     """One OBSTACLE_DISTANCE -> blocked per action (None where no sector covers a direction)."""
-    inc = float(msg.increment_f) if getattr(msg, "increment_f", 0.0) > 0 else float(msg.increment)
+    inc_f = float(getattr(msg, "increment_f", 0.0))
+    inc = inc_f if math.isfinite(inc_f) and inc_f > 0 else float(msg.increment)
     out: list[bool | None] = [None] * N_DIRECTIONS
-    if inc <= 0:
+    if inc <= 0 or not math.isfinite(yaw_rad):
         return out
     offset = float(getattr(msg, "angle_offset", 0.0))
+    if not math.isfinite(offset):
+        return out  # no usable geometry: says nothing
     body = int(getattr(msg, "frame", 12)) in _BODY_FRAMES
     rot = body_to_grid_deg(0.0, yaw_rad, heading_deg) if body else -heading_deg
     max_d = int(msg.max_distance)
@@ -110,7 +113,8 @@ def parse_detection(msg: Any, detector_component: int = DETECTOR_COMPONENT_ID) -
         name = name.decode("ascii", "replace")
     if name.rstrip("\x00").strip().upper() != DETECTION_NAME:
         return None
-    return int(msg.value)
+    pid = int(msg.value)
+    return pid if pid >= 0 else None  # patient ids are indices: a negative one is garbage
 
 
 @dataclass

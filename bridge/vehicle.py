@@ -275,6 +275,8 @@ class Vehicle:
 
     def _on_local_position(self, msg: Any) -> None:
         if self.settings.setpoint_frame == "local":
+            if not (math.isfinite(msg.x) and math.isfinite(msg.y) and math.isfinite(msg.z)):
+                return  # an estimator without a fix (or hostile input): no position at all
             dn, de = self.local_offset
             self.position_ned = (msg.x + dn, msg.y + de, msg.z)
             self._pos_count += 1
@@ -290,6 +292,8 @@ class Vehicle:
 
     def _on_home_position(self, msg: Any) -> None:
         # home in global and in the vehicle's local frame at once: the local origin follows
+        if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
+            return
         n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
         self._set_offset(n - msg.x, e - msg.y, "HOME_POSITION")
 
@@ -309,7 +313,8 @@ class Vehicle:
             self._pos_count += 1
 
     def _on_attitude(self, msg: Any) -> None:
-        self.yaw_rad = msg.yaw
+        if math.isfinite(msg.yaw):
+            self.yaw_rad = msg.yaw
 
     def _on_proximity(self, msg: Any) -> None:
         self.proximity.update(msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad)

@@ -351,3 +351,25 @@ def test_ardupilot_hold_when_planner_stalls():
     finally:
         v.close()
         ap.stop()
+
+
+def test_hostile_values_do_not_break_the_vehicle(flight):
+    v, ap, _ = flight
+    v.prepare(20.0)
+    nan = float("nan")
+    m = ap.mav
+    ap.send(m.local_position_ned_encode(0, nan, nan, nan, 0, 0, 0))
+    ap.send(m.attitude_encode(0, 0, 0, nan, 0, 0, 0))
+    ap.send(m.home_position_encode(0, 0, 0, nan, nan, 0, [1, 0, 0, 0], 0, 0, 0))
+    ap.send(m.obstacle_distance_encode(0, 0, [100] * 72, 5, 10, 1500, nan, nan, 12))
+    ap.send(m.obstacle_distance_encode(0, 0, [100] * 72, 0, 10, 1500, 0.0, 0.0, 12))
+    ap.send(m.distance_sensor_encode(0, 10, 1500, 100, 0, 9, 200, 0))  # unknown orientation
+    ap.send(m.statustext_encode(4, bytes(range(1, 50))))
+    ap.send(m.command_ack_encode(176, 0, 0, 0, 42, 1))  # for another GCS
+    ap.send(ap.det.named_value_int_encode(0, b"PATIENT", -5), ap.det)
+    time.sleep(0.1)
+    v.sense()
+    assert v.position_ned is not None and all(math.isfinite(c) for c in v.position_ned)
+    assert v.local_offset == (0.0, 0.0) and v.found == {}
+    o = v.goto_cell(1, 0)
+    assert o.moved and o.cell == (1, 0)
