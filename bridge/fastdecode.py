@@ -9,10 +9,10 @@ checked in C (``fastcrc``, as pymavlink itself uses when present, else ``binasci
 bit-reversed bytes). The resulting objects are real pymavlink messages, identical to
 ``decode``'s (tests compare them field by field and byte by byte).
 
-Anything unusual goes the proven way instead: MAVLink 1 frames and signed frames while signing
-is on (the signature must be checked) go to ``MAVLink.decode``; a datagram that does not split
-cleanly into frames (garbage, a cut frame) goes to ``parse_buffer`` from the first odd byte on,
-which reports it as BAD_DATA.
+Anything unusual goes the proven way instead: MAVLink 1 frames, and every frame while signing is
+on (signatures and the unsigned-message policy are pymavlink's), go to ``MAVLink.decode``; a
+datagram that does not split cleanly into frames (garbage, a cut frame) goes to ``parse_buffer``
+from the first odd byte on, which reports it as BAD_DATA.
 """
 
 from __future__ import annotations
@@ -108,8 +108,10 @@ class DatagramDecoder:
             i += flen
             msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
             plan = self._plan(msgid)
-            if plan is None or (inc & _SIGNED and mav.signing.secret_key is not None):
-                out.append(self._slow(frame))  # unknown id, or a signature to check
+            if plan is None or mav.signing.secret_key is not None:
+                # unknown id; or signing is on: pymavlink checks signatures and decides which
+                # unsigned messages may pass (allow_unsigned_callback)
+                out.append(self._slow(frame))
                 continue
             crc = _CRC.unpack_from(frame, 10 + plen)[0]
             if crc != _crc(frame[1:10 + plen], plan.crc_extra):

@@ -328,6 +328,11 @@ class Link:
         """Turn on MAVLink 2 signing with a 32-byte key (MAVProxy: sha256 of the passphrase)."""
         if not isinstance(key, bytes | bytearray) or len(key) != 32:
             raise BridgeError("a MAVLink signing key must be 32 bytes")
+        if allow_unsigned is None:
+            # refuse every unsigned message, through the callback so pymavlink counts them
+            def allow_unsigned(_mav: Any, _msgid: int) -> bool:
+                return False
+
         with self._send_lock:
             self.conn.setup_signing(bytes(key), sign_outgoing=sign_outgoing,
                                     allow_unsigned_callback=allow_unsigned, link_id=link_id)
