@@ -176,3 +176,30 @@ def test_real_vehicle_needs_arm(tmp_path: Path, capsys: pytest.CaptureFixture[st
         assert settings["vehicle"] == mock.url
     finally:
         mock.stop()
+
+
+def test_flight_benchmark_smoke() -> None:
+    from planner.flight.bench import flight_benchmark, format_benchmark
+
+    r = flight_benchmark(steps=300, mock="thread", log=False)
+    assert r["steps"] == 300 and r["setpoints"] + r["bumps_without_traffic"] == 300
+    assert r["steps_per_s"] > 0 and r["arrival_ms"]["p99"] >= r["arrival_ms"]["p50"] > 0
+    assert "steps/s" in format_benchmark(r)
+
+
+def test_progress_line_on_a_tty(tmp_path: Path) -> None:
+    import io
+
+    from planner.flight.loop import FlyOptions, fly
+    from planner.mission import load_mission
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    out = Tty()
+    fly(load_mission(write_mission(tmp_path)),
+        FlyOptions(log_dir=str(tmp_path / "p"), no_kb=True, steps=200, stream=out))  # fmt: skip
+    text = out.getvalue()
+    assert "\rstep " in text and "found " in text and "steps/s" in text
+    assert "\n" not in text.split("flight e2e")[0].rstrip("\n")  # one updating line

@@ -348,6 +348,8 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
             state.end_reason = "interrupted"
             raise
         finally:
+            if state.step:
+                progress.update(state, force=True)  # the final count, not the last 0.1 s tick
             progress.close()
             elapsed = time.monotonic() - t0
             summary = state.summary()

@@ -213,24 +213,35 @@ def render_png(fl: FlightLog, out: str | Path) -> Path:
     geo = _geo_from_settings(fl.settings)
     if cfg is not None:
         w, h = cfg.width, cfg.height
-        grid = np.zeros((h, w), dtype=np.int64)  # 0 unknown, 1 visited, 2 met, 3 known
+        # each cell as last observed (moving obstacles come and go): 0 never seen, 1 visited,
+        # 2 blocked when last sensed, 3 known before the flight, 4 met once but free later
+        last = np.full((h, w), -1, dtype=np.int64)  # -1 unknown, 0 free, 1 blocked
+        ever = np.zeros((h, w), dtype=bool)
+        visited = np.zeros((h, w), dtype=bool)
+
+        def seen(x: int, y: int, blocked: bool) -> None:
+            if 0 <= x < w and 0 <= y < h:
+                last[y, x] = int(blocked)
+                ever[y, x] |= blocked
+
         for r in fl.steps:
-            x, y = r["outcome"]["cell"]
-            grid[y, x] = max(grid[y, x], 1)
-            nb = r["outcome"].get("neighbours_blocked") or []
-            for a, b in enumerate(nb[:4]):
-                nx, ny = x + (0, 0, -1, 1)[a], y + (1, -1, 0, 0)[a]
-                if b and 0 <= nx < w and 0 <= ny < h:
-                    grid[ny, nx] = max(grid[ny, nx], 2)
-            if r["outcome"]["blocked"] and not r["outcome"]["moved"]:
-                tx, ty = r["target"]
-                if 0 <= tx < w and 0 <= ty < h and r["outcome"].get("sent", True):
-                    grid[ty, tx] = max(grid[ty, tx], 2)
+            o = r["outcome"]
+            x, y = o["cell"]
+            visited[y, x] = True
+            seen(x, y, False)
+            for a, b in enumerate((o.get("neighbours_blocked") or [])[:4]):
+                seen(x + (0, 0, -1, 1)[a], y + (1, -1, 0, 0)[a], bool(b))
+            if o["blocked"] and not o["moved"] and o.get("sent", True):
+                seen(r["target"][0], r["target"][1], True)
+        grid = np.where(visited, 1, 0)
+        grid[ever & (last == 0)] = 4
+        grid[last == 1] = 2
         for s in cfg.known_obstacles:
             grid[s // w, s % w] = 3
-        cmap = ListedColormap(["#f4f4f4", "#cfe3f5", "#404040", "#8a6d3b"])
-        ax.imshow(grid, origin="lower", cmap=cmap, vmin=0, vmax=3,
+        cmap = ListedColormap(["#f4f4f4", "#cfe3f5", "#404040", "#8a6d3b", "#a9a9a9"])
+        ax.imshow(grid, origin="lower", cmap=cmap, vmin=0, vmax=4,
                   extent=(-0.5, w - 0.5, -0.5, h - 0.5), interpolation="nearest")  # fmt: skip
+        moving = bool((grid == 4).any())
         ax.set_xlim(-0.5, w - 0.5)
         ax.set_ylim(-0.5, h - 0.5)
         if fl.steps:
@@ -248,6 +259,8 @@ def render_png(fl: FlightLog, out: str | Path) -> Path:
         if finds:
             ax.plot([], [], "*", color="#d62728", ms=12, label="patient found (step)")
         ax.plot([], [], "s", color="#404040", label="obstacle met")
+        if moving:
+            ax.plot([], [], "s", color="#a9a9a9", label="obstacle met, moved away")
         if cfg.known_obstacles:
             ax.plot([], [], "s", color="#8a6d3b", label="known obstacle")
         ax.set_xlabel("x (cells, east)")

@@ -110,9 +110,18 @@ class Outcome:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["cell"] = list(self.cell)
-        return d
+        # by hand: dataclasses.asdict deep-copies and costs more than the rest of a step
+        nb = self.neighbours_blocked
+        return {
+            "cell": [self.cell[0], self.cell[1]],
+            "moved": self.moved,
+            "blocked": self.blocked,
+            "detections": list(self.detections),
+            "neighbours_blocked": None if nb is None else list(nb),
+            "elapsed_s": self.elapsed_s,
+            "retries": self.retries,
+            "sent": self.sent,
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Outcome:
