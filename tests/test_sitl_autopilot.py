@@ -355,13 +355,11 @@ def test_px4_offboard_refused_without_a_stream(world):
     h.command(176, 1, 6)
     a = Harness.of(h.take(), "COMMAND_ACK")[-1]
     assert (a.command, a.result, h.ap.mode) == (176, 1, "HOLD")  # TEMPORARILY_REJECTED
-    h.setpoint(0, 0, -10)  # one setpoint is not a stream
+    h.setpoint(0, 0, -10)
+    h.advance(0.6)  # a stale setpoint is no stream (COM_OF_LOSS_T 0.5 s)
     h.command(176, 1, 6)
     assert Harness.of(h.take(), "COMMAND_ACK")[-1].result == 1
-    h.advance(0.2)
-    h.setpoint(0, 0, -10)
-    h.advance(0.2)
-    h.setpoint(0, 0, -10)
+    h.setpoint(0, 0, -10)  # a fresh one is enough, as on PX4 (MAVSDK sets one, then starts)
     h.command(176, 1, 6)
     msgs = h.take()
     assert Harness.of(msgs, "COMMAND_ACK")[-1].result == 0 and h.ap.mode == "OFFBOARD"
@@ -542,3 +540,16 @@ def test_real_time_motion_at_speed(world):
     h.command(20)  # RTL: climbs to RTL_ALT (15 m), flies home, lands, disarms
     h.advance(12.0, step=0.02)
     assert h.ap.cell() == (0, 0) and h.ap.alt == 0.0 and not h.ap.armed
+
+
+def test_ardupilot_guided_mode_waypoint(world):
+    m, geo = world
+    h = harness(world, "ardupilot")
+    fly_up(h)
+    lat, lon = geo.cell_to_global(0, 2)
+    h.send(h.mav.mission_item_int_encode(1, 1, 0, 6, 16, 2, 1, 0, 0, 0, 0,
+                                         round(lat * 1e7), round(lon * 1e7), 10.0))
+    msgs = h.take()
+    assert Harness.of(msgs, "MISSION_ACK")[0].type == 0 and h.ap.cell() == (0, 2)
+    h.send(h.mav.mission_item_int_encode(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 0, 0, 10.0))
+    assert Harness.of(h.take(), "MISSION_ACK")[0].type == 3  # no missions on the mock

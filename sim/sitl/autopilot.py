@@ -270,6 +270,8 @@ class Autopilot:
             43: self._on_mission_request_list,
             111: self._on_timesync,
             110: self._on_ftp,
+            73: self._on_mission_item,
+            39: self._on_mission_item,
         }
 
     # ------------------------------------------------------------------------------ geometry
@@ -594,11 +596,12 @@ class Autopilot:
         self._state_changed(now)
 
     def _stream_ok(self, now: float) -> bool:
-        """PX4: setpoints arrived above 2 Hz just before (the last two within 0.5 s of each
-        other, the newest within COM_OF_LOSS_T)."""
+        """PX4: OFFBOARD needs a live setpoint stream. PX4's own check (commander's offboard
+        check) is that the newest setpoint is younger than COM_OF_LOSS_T, which a stream above
+        2 Hz always satisfies; one fresh setpoint is enough (MAVSDK's set-then-start)."""
         t = self._sp_times
         loss = self.params.get("COM_OF_LOSS_T", [0.5])[0]
-        return len(t) >= 2 and now - t[-1] <= loss and t[-1] - t[-2] < 0.5
+        return bool(t) and now - t[-1] <= loss
 
     def _set_mode(self, mode: str | None, now: float) -> int:
         f = self.flavour
@@ -816,6 +819,29 @@ class Autopilot:
     def _on_timesync(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our clock, echoing theirs
             self.outbox.append((self.ap.msg("TIMESYNC", time.monotonic_ns(), msg.ts1), src))
+
+    def _on_mission_item(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
+        # ArduPilot's "guided mode waypoint" (current = 2): MAVProxy's ``guided`` command and
+        # Mission Planner's "Fly to here". The mock keeps no missions, so other items are
+        # refused (MAV_MISSION_UNSUPPORTED).
+        if not self._for_me(msg):
+            return
+        ok = msg.current == 2 and self.flavour.name == "ardupilot"
+        if ok:
+            self._note_setpoint(now)
+            ok = self._setpoint_usable()
+        result = 0 if ok else (1 if msg.current == 2 else 3)  # ACCEPTED, ERROR, UNSUPPORTED
+        self.outbox.append((self.ap.msg("MISSION_ACK", fr.sysid, fr.compid, result,
+                                        getattr(msg, "mission_type", 0)), src))
+        if not ok:
+            self.counters.setpoints_ignored += msg.current == 2
+            return
+        scale = 1e-7 if msg.get_type() == "MISSION_ITEM_INT" else 1.0
+        n, e, _ = self.geo.global_to_ned(msg.x * scale, msg.y * scale)
+        alt = msg.z - self.geo.alt0_m if msg.frame in (0, 5) else msg.z
+        self._target_frame = "global"
+        self._target_mask = 0xDF8
+        self._apply_target(n, e, alt, now)
 
     def _on_ftp(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
         # No files on the mock. Answer every MAVLink FTP request at once (ACK for session

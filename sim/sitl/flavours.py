@@ -5,9 +5,10 @@ maps them to and from the wire (heartbeat ``custom_mode``/``base_mode``, DO_SET_
 legacy SET_MODE) and holds the rules that differ:
 
 PX4 (``autopilot`` 12): ``custom_mode = main << 16 | sub << 24``. OFFBOARD takes setpoints and is
-refused unless setpoints were streaming (> 2 Hz) just before; when the stream stops for longer
-than ``COM_OF_LOSS_T`` (0.5 s here) in OFFBOARD, the offboard-loss failsafe switches to HOLD
-(``AUTO.LOITER``: what PX4 does with no RC, ``COM_OBL_RC_ACT`` = hold). NAV_TAKEOFF switches to
+refused (TEMPORARILY_REJECTED) unless setpoints are streaming: as in PX4's commander, the newest
+setpoint must be younger than ``COM_OF_LOSS_T`` (0.5 s here, the > 2 Hz rule). When the stream
+stops for longer than that in OFFBOARD, the offboard-loss failsafe switches to HOLD
+(``AUTO.LOITER``: what PX4 does without RC, ``COM_OBL_RC_ACT`` = hold). NAV_TAKEOFF switches to
 ``AUTO.TAKEOFF``, climbs to ``param7`` (metres AMSL; NaN: ``MIS_TAKEOFF_ALT``) and then holds.
 
 ArduPilot (``autopilot`` 3): ``custom_mode`` is the Copter mode number. GUIDED takes
