@@ -133,7 +133,7 @@ def active_traces(tr_sa: np.ndarray, tr_e: np.ndarray, iv: np.ndarray, fv: np.nd
     """The live traces as ``{s*4 + a: value}`` (for tests and inspection)."""
     out = {}
     for i in range(int(iv[IV_NTR])):
-        e = float(tr_e[i] * fv[0])
+        e = float(tr_e[i] * fv[FV_SCALE])
         if e >= cutoff and e != 0.0:
             out[int(tr_sa[i])] = e
     return out
