@@ -82,14 +82,28 @@ DISPLAY_NAMES = ("Sarsa(lambda)+explore", "SR Sarsa(lambda)+explore")
 
 # xi: integer slots
 XI_W, XI_H, XI_T, XI_EXPLORE, XI_DYNAMIC, XI_STALE, XI_FRESH, XI_FALLBACKS = range(8)
-N_XI = 8
+XI_STALE_FIRST = 8
+N_XI = 9
 # xp: float slots
 XP_KAPPA, XP_GX, XP_EPS, XP_MASS = range(4)
 N_XP = 4
 
 ExplorerState = namedtuple(
     "ExplorerState",
-    ["xi", "xp", "known", "last_seen", "visits", "prior", "bel", "xval", "gpow", "dist", "queue"],
+    [
+        "xi",
+        "xp",
+        "known",
+        "last_seen",
+        "visits",
+        "ever_blocked",
+        "prior",
+        "bel",
+        "xval",
+        "gpow",
+        "dist",
+        "queue",
+    ],
 )
 EX_FIELDS = tuple(f for f in ExplorerState._fields if f not in ("gpow", "dist", "queue", "bel"))
 
@@ -118,6 +132,7 @@ class ExplorerSettings:
     prior_sigma: float = 3.0
     prior_floor: float = 0.05
     stale_after: int = 50
+    stale_first: bool = False
     mass: float = 0.0
 
     def __post_init__(self) -> None:
@@ -214,6 +229,8 @@ def ex_sense(ex, s: int, nb_blocked: np.ndarray) -> None:
         if n >= 0:
             ex.known[n] = 1 if nb_blocked[a] else 0
             ex.last_seen[n] = t
+            if nb_blocked[a]:
+                ex.ever_blocked[n] = 1
     ex.xi[XI_FRESH] = 1
 
 
@@ -232,6 +249,7 @@ def _arrive(ex, s: int, a: int, s2: int) -> None:
         if n >= 0:
             ex.known[n] = 1
             ex.last_seen[n] = t
+            ex.ever_blocked[n] = 1
 
 
 @njit(cache=True)
@@ -266,7 +284,7 @@ def _best_target(ex, src: int) -> float:
         d = dist[c]
         if mass == 0.0 and gp[d] <= best:
             break
-        if ex.visits[c] == 0:
+        if ex.visits[c] == 0 and ex.ever_blocked[c] == 0:
             v = ex.prior[c] * gp[d]
             total += v
             if v > best:
@@ -284,10 +302,26 @@ def _best_target(ex, src: int) -> float:
 @njit(cache=True)
 def exploration_values(ex, s: int) -> int:
     """``X(s, a)`` into ``ex.xval`` (-1 for a neighbour believed blocked or off the grid);
-    returns how many moves are allowed."""
+    returns how many moves are allowed.
+
+    Belief ladder (dynamic maps): every sensed obstacle stays blocked (unless ``XI_STALE_FIRST``);
+    when no target is reachable, obstacles sensed more than ``stale_after`` steps ago count as
+    unknown; when still none, every obstacle not sensed just now. Forgetting only when stuck
+    keeps a static map from livelocking (a detour refreshes one stale wall while another goes
+    stale), and obstacles that moved away are found again when needed."""
     w, h = ex.xi[XI_W], ex.xi[XI_H]
-    horizon = ex.xi[XI_STALE] if ex.xi[XI_DYNAMIC] else -1
-    for _attempt in range(2):
+    if ex.xi[XI_DYNAMIC] == 0:
+        levels = 1
+        first = -1
+    elif ex.xi[XI_STALE_FIRST] != 0:
+        levels = 2
+        first = ex.xi[XI_STALE]
+    else:
+        levels = 3
+        first = -1
+    horizon = first
+    n_ok = 0
+    for level in range(levels):
         _belief(ex, horizon)
         n_ok = 0
         any_target = False
@@ -301,9 +335,10 @@ def exploration_values(ex, s: int) -> int:
             ex.xval[a] = v
             if v > 0.0:
                 any_target = True
-        if any_target or not ex.xi[XI_DYNAMIC] or horizon == 0:
+        if any_target or level == levels - 1:
             return n_ok
-        horizon = 0  # nothing left under the belief: forget blocked cells not sensed now
+        # nothing left under this belief: forget older obstacles
+        horizon = ex.xi[XI_STALE] if horizon < 0 else 0
         ex.xi[XI_FALLBACKS] += 1
     return n_ok
 
@@ -571,6 +606,7 @@ def new_explorer_state(
     xi[XI_EXPLORE] = 1 if xs.explore else 0
     xi[XI_DYNAMIC] = 1 if dynamic else 0
     xi[XI_STALE] = xs.stale_after
+    xi[XI_STALE_FIRST] = 1 if xs.stale_first else 0
     xp = np.zeros(N_XP, dtype=np.float64)
     xp[XP_KAPPA], xp[XP_GX], xp[XP_EPS] = xs.kappa, xs.gamma_x, xs.epsilon
     xp[XP_MASS] = xs.mass
@@ -583,6 +619,7 @@ def new_explorer_state(
         known=np.full(n, -1, dtype=np.int8),
         last_seen=np.full(n, -1, dtype=np.int64),
         visits=np.zeros(n, dtype=np.int64),
+        ever_blocked=np.zeros(n, dtype=np.uint8),
         prior=prior.copy(),
         bel=np.zeros(n, dtype=np.int8),
         xval=np.zeros(4, dtype=np.float64),
@@ -610,7 +647,7 @@ class ExplorerLearner:
         sr: Any = None,
         learn: bool = True,
         explore: ExplorerSettings | None = None,
-        dynamic: bool = False,
+        dynamic: bool = True,
         prior: np.ndarray | None = None,
     ) -> None:
         self.name = NAME
@@ -762,7 +799,7 @@ def make_explorer(
     width: int | None = None,
     height: int | None = None,
     explore: ExplorerSettings | None = None,
-    dynamic: bool = False,
+    dynamic: bool = True,
     prior: np.ndarray | None = None,
 ) -> ExplorerLearner:
     """An :class:`ExplorerLearner` (``make_learner``'s arguments, plus the grid size: given, or
