@@ -21,6 +21,7 @@ from typing import Any, ClassVar
 from bridge.errors import BridgeError
 from bridge.flavours.base import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
     NOT_ARMED_MESSAGE,
     Flavour,
     KeepAlive,
@@ -61,8 +62,10 @@ class PX4(Flavour):
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float]:
         cm = self.modes[mode]
-        return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float((cm >> 16) & 0xFF),
-                float((cm >> 24) & 0xFF))
+        # as MAVSDK does with PX4: the armed bit mirrors the current state, never changes it
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED
+                                                    if self.host.armed else 0)
+        return (float(base), float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF))
 
     def setpoint_message(self, north: float, east: float, down: float, yaw_rad: float) -> Any:
         h = self.host
