@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bridge.geo import GeoFrame
 from bridge.safety import (
@@ -51,3 +53,27 @@ def test_limits_validation(bad):
 def test_limits_defaults():
     s = SafetyLimits()
     assert s.link_loss_action == "rtl" and s.max_alt_m > 0
+
+_cells = st.tuples(st.integers(-3, 40), st.integers(-3, 40))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    w=st.integers(1, 30), h=st.integers(1, 30), cell=st.floats(0.5, 50.0),
+    heading=st.floats(0.0, 360.0), margin=st.floats(0.0, 30.0), max_alt=st.floats(1.0, 150.0),
+    x=st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=True), st.none(), st.text()),
+    y=st.integers(-50, 50), alt=st.floats(allow_nan=True, allow_infinity=True),
+    known=st.sets(_cells, max_size=20), sensed=st.sets(_cells, max_size=20),
+)
+def test_gate_property(w, h, cell, heading, margin, max_alt, x, y, alt, known, sensed):
+    geo = GeoFrame(10.0, 20.0, 0.0, cell, w, h, heading_deg=heading)
+    lim = SafetyLimits(geofence_margin_m=margin, max_alt_m=max_alt)
+    r = check_setpoint(geo, lim, x, y, alt, known, sensed)
+    if r.allowed:
+        assert isinstance(x, int) and geo.in_grid(x, y)
+        n, e, _ = geo.cell_to_ned(x, y, alt)
+        assert geo.in_area(n, e, margin)
+        assert alt == alt and alt <= max_alt
+        assert (x, y) not in known and (x, y) not in sensed
+    else:
+        assert r.reason
