@@ -40,8 +40,9 @@ safety: {{max_alt_m: 60}}
 """
 
 
-def write_mission(tmp: Path, flavour: str = "px4", budget: int = 1500,
-                  strategy: str = "depth_first") -> Path:  # fmt: skip
+def write_mission(
+    tmp: Path, flavour: str = "px4", budget: int = 1500, strategy: str = "depth_first"
+) -> Path:
     p = tmp / f"m_{flavour}_{strategy}.yaml"
     p.write_text(MISSION.format(flavour=flavour, budget=budget, strategy=strategy))
     return p
@@ -83,11 +84,17 @@ def test_fly_mock(tmp_path: Path, capsys: pytest.CaptureFixture[str], flavour: s
 
     # the tlog has both directions and mavlogdump.py reads it
     dump = subprocess.run(
-        [sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"), "--types",
-         "HEARTBEAT,SET_POSITION_TARGET_LOCAL_NED,SET_POSITION_TARGET_GLOBAL_INT,NAMED_VALUE_INT",
-         str(logs / "flight.tlog")],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+        [
+            sys.executable,
+            str(Path(sys.executable).parent / "mavlogdump.py"),
+            "--types",
+            "HEARTBEAT,SET_POSITION_TARGET_LOCAL_NED,SET_POSITION_TARGET_GLOBAL_INT,NAMED_VALUE_INT",
+            str(logs / "flight.tlog"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert dump.returncode == 0, dump.stderr
     assert "HEARTBEAT" in dump.stdout and "NAMED_VALUE_INT" in dump.stdout
     assert "SET_POSITION_TARGET" in dump.stdout
@@ -96,8 +103,9 @@ def test_fly_mock(tmp_path: Path, capsys: pytest.CaptureFixture[str], flavour: s
     kb = KnowledgeBase.load(tmp_path / "kb.npz", 8, 6)
     assert len(kb) == 1 and kb.trajectories[0].source == "flight"
     assert kb.trajectories[0].env_return == 2.0 * s["patients_found"]
-    rc, out, err = fly(["--mission", str(m), "--log-dir", str(tmp_path / "log2"),
-                        "--seed", "4"], capsys)  # fmt: skip
+    rc, out, err = fly(
+        ["--mission", str(m), "--log-dir", str(tmp_path / "log2"), "--seed", "4"], capsys
+    )
     assert rc == 0, err
     assert len(KnowledgeBase.load(tmp_path / "kb.npz", 8, 6)) == 2
     assert "1 -> 2 trajectories" in out
@@ -106,8 +114,9 @@ def test_fly_mock(tmp_path: Path, capsys: pytest.CaptureFixture[str], flavour: s
 def test_breadth_first_and_overrides(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     m = write_mission(tmp_path, "px4", budget=5000, strategy="breadth_first")
     logs = tmp_path / "bf"
-    rc, out, err = fly(["--mission", str(m), "--log-dir", str(logs), "--steps", "300", "--no-kb"],
-                       capsys)  # fmt: skip
+    rc, out, err = fly(
+        ["--mission", str(m), "--log-dir", str(logs), "--steps", "300", "--no-kb"], capsys
+    )
     assert rc == 0, err
     s = json.loads((logs / "summary.json").read_text())
     assert s["steps"] <= 300 and s["kb"] is None
@@ -133,8 +142,10 @@ def _one_line(err: str) -> str:
 
 def test_wrong_url(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     m = write_mission(tmp_path)
-    rc, _, err = fly(["--mission", str(m), "--log-dir", str(tmp_path / "x"),
-                      "--connect", "bogus://nowhere"], capsys)  # fmt: skip
+    rc, _, err = fly(
+        ["--mission", str(m), "--log-dir", str(tmp_path / "x"), "--connect", "bogus://nowhere"],
+        capsys,
+    )
     assert rc == 2
     line = _one_line(err)
     assert "bogus://nowhere" in line and "udpin:" in line
@@ -147,8 +158,19 @@ def test_silent_endpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     port = quiet.getsockname()[1]
     try:
         url = f"udpout:127.0.0.1:{port}"
-        rc, _, err = fly(["--mission", str(m), "--log-dir", str(tmp_path / "x"), "--connect",
-                          url, "--heartbeat-timeout", "0.5"], capsys)  # fmt: skip
+        rc, _, err = fly(
+            [
+                "--mission",
+                str(m),
+                "--log-dir",
+                str(tmp_path / "x"),
+                "--connect",
+                url,
+                "--heartbeat-timeout",
+                "0.5",
+            ],
+            capsys,
+        )
     finally:
         quiet.close()
     assert rc == 2
@@ -165,12 +187,35 @@ def test_real_vehicle_needs_arm(tmp_path: Path, capsys: pytest.CaptureFixture[st
     mock = MockAutopilot(mission.truth_map(), mission.geo_frame(), flavour="px4")
     mock.start_in_thread("127.0.0.1:0")
     try:
-        rc, _, err = fly(["--mission", str(m), "--log-dir", str(tmp_path / "x"), "--no-kb",
-                          "--connect", mock.url], capsys)  # fmt: skip
+        rc, _, err = fly(
+            [
+                "--mission",
+                str(m),
+                "--log-dir",
+                str(tmp_path / "x"),
+                "--no-kb",
+                "--connect",
+                mock.url,
+            ],
+            capsys,
+        )
         assert rc == 2
         assert "--arm" in _one_line(err)
-        rc, out, err = fly(["--mission", str(m), "--log-dir", str(tmp_path / "y"), "--no-kb",
-                            "--connect", mock.url, "--arm", "--steps", "50"], capsys)  # fmt: skip
+        rc, out, err = fly(
+            [
+                "--mission",
+                str(m),
+                "--log-dir",
+                str(tmp_path / "y"),
+                "--no-kb",
+                "--connect",
+                mock.url,
+                "--arm",
+                "--steps",
+                "50",
+            ],
+            capsys,
+        )
         assert rc == 0, err
         settings = json.loads((tmp_path / "y" / "settings.json").read_text())
         assert settings["vehicle"] == mock.url
@@ -198,8 +243,26 @@ def test_progress_line_on_a_tty(tmp_path: Path) -> None:
             return True
 
     out = Tty()
-    fly(load_mission(write_mission(tmp_path)),
-        FlyOptions(log_dir=str(tmp_path / "p"), no_kb=True, steps=200, stream=out))  # fmt: skip
+    fly(
+        load_mission(write_mission(tmp_path)),
+        FlyOptions(log_dir=str(tmp_path / "p"), no_kb=True, steps=200, stream=out),
+    )
     text = out.getvalue()
     assert "\rstep " in text and "found " in text and "steps/s" in text
     assert "\n" not in text.split("flight e2e")[0].rstrip("\n")  # one updating line
+
+
+def test_option_conflicts_and_missing_truth(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    m = write_mission(tmp_path)
+    rc, _, err = fly(
+        ["--mission", str(m), "--connect", "udpout:127.0.0.1:9", "--flavour", "px4"], capsys
+    )
+    assert rc == 2 and "--flavour" in _one_line(err)
+    nt = tmp_path / "no_truth.yaml"
+    nt.write_text("area: {origin: {lat: 1, lon: 2}, cell_m: 5, width: 4, height: 4}\n")
+    rc, _, err = fly(["--mission", str(nt), "--log-dir", str(tmp_path / "nt")], capsys)
+    assert rc == 2 and "truth" in _one_line(err) and not (tmp_path / "nt").exists()
+    rc, _, err = fly(["--mission", str(m), "--steps", "0"], capsys)
+    assert rc == 2 and "--steps" in _one_line(err)

@@ -193,8 +193,12 @@ def test_snapshot_resumes_bit_for_bit(gm) -> None:
         mv = st.next_move()
         from planner.flight.state import Outcome
 
-        st.apply(mv, st.bump_outcome() if st.must_bump(mv) else Outcome.from_vehicle(
-            v.goto_cell(*mv.target)))  # fmt: skip
+        st.apply(
+            mv,
+            st.bump_outcome()
+            if st.must_bump(mv)
+            else Outcome.from_vehicle(v.goto_cell(*mv.target)),
+        )
     snap = st.snapshot()
     st2 = FlightState(cfg, make_flight_learner(cfg))
     st2.restore(snap)

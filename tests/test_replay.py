@@ -51,8 +51,10 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from planner.knowledge import KnowledgeBase
 
     assert len(KnowledgeBase.load(d / "kb.npz")) == 1
-    assert main(["fly", "--quiet", "--mission", str(m), "--log-dir", str(d / "log"),
-                 "--seed", "12"]) == 0  # fmt: skip
+    assert (
+        main(["fly", "--quiet", "--mission", str(m), "--log-dir", str(d / "log"), "--seed", "12"])
+        == 0
+    )
     return d / "log"
 
 
@@ -106,16 +108,18 @@ def _tamper(log: Path, step: int, field: str, fn) -> None:
     del field
 
 
-def test_verify_tampered_action(flight: Path, tmp_path: Path,
-                                capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_verify_tampered_action(
+    flight: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     log = _copy(flight, tmp_path)
     _tamper(log, 77, "action", lambda r: r.update(action=(r["action"] + 1) % 4))
     assert main(["replay", str(log), "--verify", "--no-png"]) == 1
     assert "verify: differs at step 77:" in capsys.readouterr().out
 
 
-def test_verify_tampered_observation(flight: Path, tmp_path: Path,
-                                     capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_verify_tampered_observation(
+    flight: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     # a different reward at step 30 changes the Q values behind a later decision
     log = _copy(flight, tmp_path)
     _tamper(log, 30, "outcome", lambda r: r["outcome"].update(detections=[5]))
@@ -125,8 +129,9 @@ def test_verify_tampered_observation(flight: Path, tmp_path: Path,
     assert step > 30
 
 
-def test_verify_other_kb_differs(flight: Path, tmp_path: Path,
-                                 capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_verify_other_kb_differs(
+    flight: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     log = _copy(flight, tmp_path)
     from planner.knowledge import KnowledgeBase
 
@@ -161,8 +166,10 @@ def test_restream_to_udp_listener(flight: Path, capsys: pytest.CaptureFixture[st
     th.start()
     try:
         # 20x the recorded pace (a fraction of a second for this flight)
-        assert main(["replay", str(flight), "--no-png", "--to", f"127.0.0.1:{port}",
-                     "--speed", "20"]) == 0  # fmt: skip
+        assert (
+            main(["replay", str(flight), "--no-png", "--to", f"127.0.0.1:{port}", "--speed", "20"])
+            == 0
+        )
     finally:
         th.join()
         sock.close()
@@ -174,15 +181,22 @@ def test_restream_to_udp_listener(flight: Path, capsys: pytest.CaptureFixture[st
     assert all(m.get_srcSystem() != 255 for m in got)  # only the vehicle's side
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["/nonexistent/flight"], "no such flight log"),
-    (["--speed", "-1", "--to", "127.0.0.1:9"], "--speed"),
-    (["--to", "bogus://x"], "bogus://x"),
-])  # fmt: skip
-def test_replay_errors(flight: Path, capsys: pytest.CaptureFixture[str], args: list[str],
-                       fragment: str) -> None:  # fmt: skip
-    argv = ["replay", "--no-png", *args] if args[0].startswith("/") else \
-        ["replay", str(flight), "--no-png", *args]  # fmt: skip
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["/nonexistent/flight"], "no such flight log"),
+        (["--speed", "-1", "--to", "127.0.0.1:9"], "--speed"),
+        (["--to", "bogus://x"], "bogus://x"),
+    ],
+)
+def test_replay_errors(
+    flight: Path, capsys: pytest.CaptureFixture[str], args: list[str], fragment: str
+) -> None:
+    argv = (
+        ["replay", "--no-png", *args]
+        if args[0].startswith("/")
+        else ["replay", str(flight), "--no-png", *args]
+    )
     assert main(argv) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and fragment in err[0], err

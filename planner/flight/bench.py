@@ -43,17 +43,29 @@ def flight_benchmark(
 ) -> dict[str, Any]:
     """Fly ``steps`` cell-steps against the instant mock; see the module docstring."""
     m = load_mission(mission or ROOT / "missions" / "quake_a.yaml")
-    m = m.replace(search=type(m.search)(protocol="mission", step_budget=steps,
-                                        strategy="depth_first", leg_steps=steps,
-                                        expected_patients=10**6))  # fmt: skip
+    m = m.replace(
+        search=type(m.search)(
+            protocol="mission",
+            step_budget=steps,
+            strategy="depth_first",
+            leg_steps=steps,
+            expected_patients=10**6,
+        )
+    )
     opts = FlyOptions(no_kb=True, seed=seed, mock_mode="instant", flavour=flavour)
     cfg = flight_config(m, opts)
     state = FlightState(cfg, make_flight_learner(cfg))
     with tempfile.TemporaryDirectory(prefix="flight-bench-") as tmp:
         mk, url = start_mock(m, flavour=flavour, mode="instant", in_process=(mock == "process"))
         try:
-            v = connect(m, url, tlog=Path(tmp) / "b.tlog" if log else None, mock=True, opts=opts,
-                        instant_mock=True)  # fmt: skip
+            v = connect(
+                m,
+                url,
+                tlog=Path(tmp) / "b.tlog" if log else None,
+                mock=True,
+                opts=opts,
+                instant_mock=True,
+            )
             try:
                 t_prep = time.perf_counter()
                 v.prepare(m.flight.altitude_m)
@@ -87,7 +99,7 @@ def flight_benchmark(
             "p90": pct(90),
             "p99": pct(99),
             "max": float(ms.max()) if len(ms) else float("nan"),
-        },  # fmt: skip
+        },
         "retries": counters.get("retries", 0),
         "prepare_s": prep_s,
         "patients_found": len(state.found),
@@ -98,8 +110,9 @@ def flight_benchmark(
     }
 
 
-def _run_collect(state: FlightState, vehicle: Any, dlog: DecisionLog | None,
-                 lat: list[float]) -> None:  # fmt: skip
+def _run_collect(
+    state: FlightState, vehicle: Any, dlog: DecisionLog | None, lat: list[float]
+) -> None:
     """:func:`run_steps` with the arrival latencies collected (the same loop body)."""
 
     class _Tap:

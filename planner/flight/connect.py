@@ -54,8 +54,11 @@ def start_mock(
     if t is None:
         from planner.errors import user_error
 
-        raise user_error(mission.source, "truth", "is needed to fly the built-in mock "
-                         "(or give --connect URL for a real vehicle)")  # fmt: skip
+        raise user_error(
+            mission.source,
+            "truth",
+            "is needed to fly the built-in mock (or give --connect URL for a real vehicle)",
+        )
     mode = mode or t.mode
     mock = MockAutopilot(
         mission.truth_map(),
@@ -73,8 +76,14 @@ def start_mock(
     return mock, mock.url
 
 
-def connect(mission: Mission, url: str, tlog: Path | str | None, mock: bool, opts: Any,
-            instant_mock: bool | None = None) -> Any:  # fmt: skip
+def connect(
+    mission: Mission,
+    url: str,
+    tlog: Path | str | None,
+    mock: bool,
+    opts: Any,
+    instant_mock: bool | None = None,
+) -> Any:
     """Connect the bridge to ``url`` with the mission's geo frame, safety limits and known map.
     The mock is armed automatically; a real vehicle only with ``opts.arm``."""
     from bridge.vehicle import connect_vehicle

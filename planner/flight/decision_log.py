@@ -50,8 +50,16 @@ class DecisionLog:
         self.records += 1
 
     def header(self, settings: dict[str, Any], start_cell: list[int], **extra: Any) -> None:
-        self.write({"type": "header", "format": FORMAT, "version": VERSION,
-                    "settings": settings, "start_cell": start_cell, **extra})  # fmt: skip
+        self.write(
+            {
+                "type": "header",
+                "format": FORMAT,
+                "version": VERSION,
+                "settings": settings,
+                "start_cell": start_cell,
+                **extra,
+            }
+        )
 
     def close(self) -> None:
         if not self._f.closed:

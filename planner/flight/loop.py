@@ -109,7 +109,7 @@ def flight_config(mission: Mission, opts: FlyOptions) -> FlightConfig:
             "planning_steps": L.planning_steps,
             "traces": L.traces,
             "q_init": L.q_init,
-        },  # fmt: skip
+        },
         learner_seed=opts.seed if opts.seed is not None else L.seed,
         use_sr=L.use_sr,
         mission_name=mission.name,
@@ -204,8 +204,10 @@ class Progress:
         dt = max(now - self.t0, 1e-9)
         exp = "?" if self.expected is None else str(self.expected)
         x, y = st.xy(st.s)
-        line = (f"step {st.step}/{self.budget}  cell ({x},{y})  {st.phase:<6}  "
-                f"found {len(st.found)}/{exp}  {st.step / dt:,.0f} steps/s")  # fmt: skip
+        line = (
+            f"step {st.step}/{self.budget}  cell ({x},{y})  {st.phase:<6}  "
+            f"found {len(st.found)}/{exp}  {st.step / dt:,.0f} steps/s"
+        )
         self.stream.write("\r" + line.ljust(72))
         self.stream.flush()
         self.shown = True
@@ -235,8 +237,9 @@ def format_summary(s: dict[str, Any]) -> str:
     ]
     if s.get("kb"):
         kb = s["kb"]
-        lines.append(f"  knowledge base   {kb['path']}: {kb['before']} -> {kb['after']} "
-                     f"trajectories")  # fmt: skip
+        lines.append(
+            f"  knowledge base   {kb['path']}: {kb['before']} -> {kb['after']} trajectories"
+        )
     if s.get("log_dir"):
         lines.append(f"  logs             {s['log_dir']}")
     return "\n".join(lines)
@@ -290,6 +293,21 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
     user must fix; always ends the vehicle's flight with the end action once it has taken off."""
     opts = opts or FlyOptions()
     out = opts.stream or sys.stdout
+    if opts.connect is None and mission.truth is None:
+        raise user_error(
+            mission.source,
+            "truth",
+            "is needed to fly the built-in mock (or give --connect URL for a real vehicle)",
+        )
+    if opts.connect is not None:
+        for flag, v in (("--flavour", opts.flavour), ("--mock-mode", opts.mock_mode)):
+            if v is not None:
+                raise user_error(
+                    "command line",
+                    flag,
+                    "is for the built-in mock; with "
+                    "--connect the vehicle's heartbeat (or --autopilot) decides",
+                )
     cfg = flight_config(mission, opts)
     kb_path = kb_path_for(mission, opts)
     kb = load_kb(kb_path, cfg.width, cfg.height)
@@ -337,8 +355,12 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
         prepared = True
         x0, y0 = vehicle_cell(vehicle)
         if not state.in_grid(x0, y0):
-            raise user_error(mission.source, "area", f"the vehicle is at cell ({x0}, {y0}), "
-                             f"outside the {cfg.width}x{cfg.height} search grid")  # fmt: skip
+            raise user_error(
+                mission.source,
+                "area",
+                f"the vehicle is at cell ({x0}, {y0}), "
+                f"outside the {cfg.width}x{cfg.height} search grid",
+            )
         log.header(cfg.to_dict(), [x0, y0], mission=mission.name, vehicle=settings["vehicle"])
         t0 = time.monotonic()
         state.begin(state.state_of(x0, y0))
@@ -353,9 +375,12 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
             progress.close()
             elapsed = time.monotonic() - t0
             summary = state.summary()
-            summary.update(mission=mission.name, time_s=elapsed,
-                           steps_per_s=state.step / elapsed if elapsed > 0 else 0.0,
-                           log_dir=str(log_dir))  # fmt: skip
+            summary.update(
+                mission=mission.name,
+                time_s=elapsed,
+                steps_per_s=state.step / elapsed if elapsed > 0 else 0.0,
+                log_dir=str(log_dir),
+            )
             if not state.end_reason:
                 summary["end_reason"] = "error"
         vehicle.finish(mission.safety.end_action)
@@ -381,8 +406,14 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
     return FlightResult(ok=True, summary=summary, log_dir=log_dir, state=state)
 
 
-def _join_kb(state: FlightState, cfg: FlightConfig, kb_path: Path | None, kb: Any,
-             before: int | None, mission: Mission) -> dict[str, Any] | None:  # fmt: skip
+def _join_kb(
+    state: FlightState,
+    cfg: FlightConfig,
+    kb_path: Path | None,
+    kb: Any,
+    before: int | None,
+    mission: Mission,
+) -> dict[str, Any] | None:
     """The flight's best trajectory joins the knowledge base (re-read first, so a concurrent
     writer's additions are kept; saved atomically)."""
     if kb_path is None or kb is None:
@@ -395,9 +426,19 @@ def _join_kb(state: FlightState, cfg: FlightConfig, kb_path: Path | None, kb: An
     from planner.knowledge import KnowledgeBase, Trajectory
 
     ret, s, a, s2 = best
-    traj = Trajectory(states=s, actions=a, next_states=s2, env_return=ret, source="flight",
-                      env_id=-1, seed=cfg.learner_seed, map_hash=cfg.map_hash,
-                      learner=cfg.learner, protocol=cfg.protocol, episode=-1)  # fmt: skip
+    traj = Trajectory(
+        states=s,
+        actions=a,
+        next_states=s2,
+        env_return=ret,
+        source="flight",
+        env_id=-1,
+        seed=cfg.learner_seed,
+        map_hash=cfg.map_hash,
+        learner=cfg.learner,
+        protocol=cfg.protocol,
+        episode=-1,
+    )
     fresh = KnowledgeBase.load_or_new(kb_path, cfg.width, cfg.height)
     fresh.add(traj)
     kb_path.parent.mkdir(parents=True, exist_ok=True)

@@ -239,8 +239,15 @@ def render_png(fl: FlightLog, out: str | Path) -> Path:
         for s in cfg.known_obstacles:
             grid[s // w, s % w] = 3
         cmap = ListedColormap(["#f4f4f4", "#cfe3f5", "#404040", "#8a6d3b", "#a9a9a9"])
-        ax.imshow(grid, origin="lower", cmap=cmap, vmin=0, vmax=4,
-                  extent=(-0.5, w - 0.5, -0.5, h - 0.5), interpolation="nearest")  # fmt: skip
+        ax.imshow(
+            grid,
+            origin="lower",
+            cmap=cmap,
+            vmin=0,
+            vmax=4,
+            extent=(-0.5, w - 0.5, -0.5, h - 0.5),
+            interpolation="nearest",
+        )
         moving = bool((grid == 4).any())
         ax.set_xlim(-0.5, w - 0.5)
         ax.set_ylim(-0.5, h - 0.5)
@@ -254,8 +261,14 @@ def render_png(fl: FlightLog, out: str | Path) -> Path:
         finds = [(r["outcome"]["cell"], r["step"]) for r in fl.steps if r.get("found")]
         for (fx, fy), step in finds:
             ax.plot([fx], [fy], "*", color="#d62728", ms=16)
-            ax.annotate(f"{step}", (fx, fy), textcoords="offset points", xytext=(6, 6),
-                        fontsize=8, color="#d62728")  # fmt: skip
+            ax.annotate(
+                f"{step}",
+                (fx, fy),
+                textcoords="offset points",
+                xytext=(6, 6),
+                fontsize=8,
+                color="#d62728",
+            )
         if finds:
             ax.plot([], [], "*", color="#d62728", ms=12, label="patient found (step)")
         ax.plot([], [], "s", color="#404040", label="obstacle met")
@@ -280,8 +293,9 @@ def render_png(fl: FlightLog, out: str | Path) -> Path:
             ax.set_ylabel("north (m)")
     ax.set_aspect("equal")
     title = (fl.header or {}).get("mission") or fl.path.name
-    ax.set_title(f"{title}: {sum(1 for r in fl.steps if r.get('found'))} finds, "
-                 f"{len(fl.steps)} steps")  # fmt: skip
+    ax.set_title(
+        f"{title}: {sum(1 for r in fl.steps if r.get('found'))} finds, {len(fl.steps)} steps"
+    )
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -296,8 +310,15 @@ def _geo_from_settings(settings: dict[str, Any]) -> Any:
         return None
     from bridge import GeoFrame
 
-    return GeoFrame(area["lat"], area["lon"], area["alt_m"], area["cell_m"], area["width"],
-                    area["height"], heading_deg=area.get("heading_deg", 0.0))  # fmt: skip
+    return GeoFrame(
+        area["lat"],
+        area["lon"],
+        area["alt_m"],
+        area["cell_m"],
+        area["width"],
+        area["height"],
+        heading_deg=area.get("heading_deg", 0.0),
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -343,11 +364,18 @@ def restream(
             sent += 1
     finally:
         link.close()
-    res = {"sent": sent, "to": target, "speed": speed, "elapsed_s": time.monotonic() - t_wall0,
-           "error": reader.error}  # fmt: skip
+    res = {
+        "sent": sent,
+        "to": target,
+        "speed": speed,
+        "elapsed_s": time.monotonic() - t_wall0,
+        "error": reader.error,
+    }
     if stream is not None:
-        stream.write(f"re-streamed {sent} vehicle messages to {target} in "
-                     f"{res['elapsed_s']:.2f} s (speed x{speed:g})\n")  # fmt: skip
+        stream.write(
+            f"re-streamed {sent} vehicle messages to {target} in "
+            f"{res['elapsed_s']:.2f} s (speed x{speed:g})\n"
+        )
         if reader.error:
             stream.write(f"stopped at a damaged record: {reader.error}\n")
     return res
@@ -369,8 +397,10 @@ class VerifyResult:
     def message(self) -> str:
         if self.identical:
             return f"identical: all {self.steps_checked} recorded decisions reproduced{self.note}"
-        return (f"differs at step {self.first_difference}: recorded {_fmt_dec(self.recorded)}, "
-                f"re-run {_fmt_dec(self.replayed)}{self.note}")  # fmt: skip
+        return (
+            f"differs at step {self.first_difference}: recorded {_fmt_dec(self.recorded)}, "
+            f"re-run {_fmt_dec(self.replayed)}{self.note}"
+        )
 
 
 def _fmt_dec(d: dict[str, Any] | None) -> str:
@@ -390,8 +420,11 @@ def verify(fl: FlightLog) -> VerifyResult:
 
     cfg = fl.config
     if cfg is None or fl.header is None:
-        raise user_error(str(fl.path), "log", "no decision log header: --verify needs a flight "
-                         "log directory written by planner fly")  # fmt: skip
+        raise user_error(
+            str(fl.path),
+            "log",
+            "no decision log header: --verify needs a flight log directory written by planner fly",
+        )
     kb_file = fl.settings.get("kb_before")
     sr = None
     if kb_file:
@@ -409,8 +442,12 @@ def verify(fl: FlightLog) -> VerifyResult:
         want = _rec_key(rec)
         if mv is None:
             return VerifyResult(False, i, rec["step"], want, None)
-        got = {"phase": mv.phase, "action": mv.action, "target": list(mv.target),
-               "q": None if mv.decision is None else mv.decision["q"]}  # fmt: skip
+        got = {
+            "phase": mv.phase,
+            "action": mv.action,
+            "target": list(mv.target),
+            "q": None if mv.decision is None else mv.decision["q"],
+        }
         if mv.step != rec["step"] or got != want:
             return VerifyResult(False, i, rec["step"], want, got)
         state.apply(mv, Outcome.from_dict(rec["outcome"]))
@@ -422,5 +459,9 @@ def verify(fl: FlightLog) -> VerifyResult:
 
 def _rec_key(rec: dict[str, Any]) -> dict[str, Any]:
     dec = rec.get("decision")
-    return {"phase": rec["phase"], "action": rec["action"], "target": list(rec["target"]),
-            "q": None if dec is None else dec["q"]}  # fmt: skip
+    return {
+        "phase": rec["phase"],
+        "action": rec["action"],
+        "target": list(rec["target"]),
+        "q": None if dec is None else dec["q"],
+    }

@@ -288,8 +288,15 @@ class FlightState:
             reward = R_PATIENT if (outcome.detections and s2 != s if paper else new) else 0.0
         if reward or new:
             who = list(outcome.detections) if paper and reward else new
-            self.finds.append({"step": self.step, "cell": [ox, oy], "patients": who,
-                               "phase": move.phase, "reward": reward})  # fmt: skip
+            self.finds.append(
+                {
+                    "step": self.step,
+                    "cell": [ox, oy],
+                    "patients": who,
+                    "phase": move.phase,
+                    "reward": reward,
+                }
+            )
         self.s = s2
         all_found = (
             self.cfg.expected_patients is not None
@@ -457,10 +464,35 @@ class FlightState:
 
     # -- checkpoint (issue 5) ------------------------------------------------------------------
 
-    _SCALARS = ("s", "start", "phase", "action", "decision", "path", "return_steps_now", "step",
-                "learner_steps", "return_steps", "leg", "leg_step", "bumps", "setpoints", "moves",
-                "first_find_step", "env_return", "shaped_return", "seg_s", "seg_a", "seg_s2",
-                "seg_return", "seg_last_reward", "best", "done", "end_reason", "finds")  # fmt: skip
+    _SCALARS = (
+        "s",
+        "start",
+        "phase",
+        "action",
+        "decision",
+        "path",
+        "return_steps_now",
+        "step",
+        "learner_steps",
+        "return_steps",
+        "leg",
+        "leg_step",
+        "bumps",
+        "setpoints",
+        "moves",
+        "first_find_step",
+        "env_return",
+        "shaped_return",
+        "seg_s",
+        "seg_a",
+        "seg_s2",
+        "seg_return",
+        "seg_last_reward",
+        "best",
+        "done",
+        "end_reason",
+        "finds",
+    )
     _ARRAYS = ("mission_known", "sensed", "visited", "met")
 
     def snapshot(self) -> dict[str, Any]:
