@@ -34,7 +34,7 @@ EXPECTED = {
     "strategy": ["searches.csv", "pretraining.csv"],
     "dynamic": ["searches.csv", "pretraining.csv", "episodes.csv", "environments.csv"],
     "classical": ["searches.csv", "pretraining.csv", "classical.csv"],
-    "q0-vmax": ["episodes.csv", "episode_curves.csv", "environments.csv"],
+    "authors-code": ["episodes.csv", "episode_curves.csv", "environments.csv"],
 }
 
 
@@ -143,6 +143,26 @@ def test_an_extra_learner_row_is_one_argument(tmp_path: Path) -> None:
     assert "Depth-first exploration (static): Sarsa(λ)" in md
     with open(tmp_path / "searches.csv", newline="") as fh:
         assert {r["row"] for r in csv.DictReader(fh)} == {"sr_sarsa_lambda", "sarsa_lambda"}
+
+
+def test_own_lifelong_loop_matches_run_lifelong() -> None:
+    """Rows with their own SR scale run the engine's copy of the lifelong loop: at the package
+    scale it must give run_lifelong's numbers exactly."""
+    import dataclasses
+
+    import numpy as np
+
+    from planner.experiments import engine
+    from planner.experiments.rows import ROWS
+
+    row = ROWS["sr_sarsa_lambda"]
+    size = dataclasses.replace(QUICK, n_episodes=30, max_steps=200)
+    dist = engine.distribution({})
+    a = engine.lifelong(dist, row, 3, size, "paper")
+    b = engine.lifelong(dist, dataclasses.replace(row, sr_r_max=2.0), 3, size, "paper")
+    assert (a["shaped_return"] - a["env_return"]).sum() > 0  # the SR term is in play
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
 
 
 def test_cli_runs_a_study_and_rejects_bad_input(tmp_path: Path, capsys) -> None:

@@ -22,7 +22,7 @@ STUDIES: dict[str, str] = {
     "strategy": "strategy",  # Tables 4-5
     "dynamic": "dynamic",  # Tables 6-9, Figure 10
     "classical": "classical",  # Table 10
-    "q0-vmax": "q0_vmax",  # side study: Figure 6 with Q0 = V_max, as the authors' code
+    "authors-code": "authors_code",  # side study: the authors' code settings, one at a time
 }
 
 

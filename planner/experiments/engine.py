@@ -42,62 +42,71 @@ def _metrics(results: list[Any]) -> RunData:
     }
 
 
-def lifelong(dist: EnvDistribution, row: Row, seed: int, size: Size, protocol: str) -> RunData:
-    """The lifelong protocol over ``size.n_envs`` environments (fresh Q each, SR from D*)."""
-    from planner.lifelong import run_lifelong
-
-    out = run_lifelong(
-        dist,
-        n_envs=size.n_envs,
-        learner=row.learner,
-        settings=learner_settings(row),
-        use_sr=row.use_sr,
-        seed=seed,
-        n_episodes=size.n_episodes,
-        max_steps=size.max_steps,
-        protocol=protocol,
-        keep_learners=False,
-    )
-    return _metrics(out.results)
-
-
-def pretrain(
-    dist: EnvDistribution, row: Row, seed: int, size: Size, protocol: str, t_values: list[int]
-) -> tuple[RunData, dict[int, Any]]:
-    """Lifelong pre-training over ``max(t_values)`` environments; returns its metrics and the SR
-    heuristic as it stood after each T (None for T = 0 or a row without SR)."""
-    from planner.lifelong import run_lifelong
+def _lifelong(dist: EnvDistribution, row: Row, seed: int, size: Size, protocol: str,
+              n_envs: int, kb: Any = None, progress: Any = None) -> list[Any]:  # fmt: skip
+    """``planner.lifelong.run_lifelong``; for a row with its own SR scale, the same loop here
+    (run_lifelong builds its SR table at the package's R_max and takes no scale)."""
+    from planner.knowledge import KnowledgeBase
+    from planner.lifelong import run_environment, run_lifelong
     from planner.sr import SRHeuristic
 
-    snaps: dict[int, Any] = {t: None for t in t_values}
-    wanted = {t for t in t_values if t > 0}
-    n = max(t_values) if t_values else 0
+    kw = dict(settings=learner_settings(row), n_episodes=size.n_episodes,
+              max_steps=size.max_steps, protocol=protocol)  # fmt: skip
+    if row.sr_r_max is None:
+        out = run_lifelong(dist, n_envs=n_envs, learner=row.learner, use_sr=row.use_sr, seed=seed,
+                           kb=kb, progress=progress, keep_learners=False, **kw)  # fmt: skip
+        return out.results
+    kb = KnowledgeBase(dist.width, dist.height) if kb is None else kb
+    results = []
+    for k in range(n_envs):  # as run_lifelong: map, learner and world streams of env k
+        sr = None
+        if row.use_sr and len(kb):
+            sr = SRHeuristic.from_knowledge(kb, dist.width, dist.height, r_max=row.sr_r_max)
+        res = run_environment(dist.sample_seeded(seed, k), row.learner, sr=sr, seed=seed,
+                              env_id=k, **kw)  # fmt: skip
+        kb.add(res.best)
+        res.learner = None
+        results.append(res)
+        if progress is not None:
+            progress(k, n_envs, res)
+    return results
 
-    def snapshot(i: int, _n: int, _res: Any) -> None:
-        if row.use_sr and (i + 1) in wanted:
-            snaps[i + 1] = SRHeuristic.from_knowledge(out_kb, dist.width, dist.height)
 
+def sr_table(kb: Any, row: Row, width: int, height: int) -> Any:
+    """The SR heuristic of ``kb`` at the row's scale (None for an empty base)."""
+    from planner.sr import SRHeuristic
+
+    if not len(kb):
+        return None
+    if row.sr_r_max is None:
+        return SRHeuristic.from_knowledge(kb, width, height)
+    return SRHeuristic.from_knowledge(kb, width, height, r_max=row.sr_r_max)
+
+
+def lifelong(dist: EnvDistribution, row: Row, seed: int, size: Size, protocol: str) -> RunData:
+    """The lifelong protocol over ``size.n_envs`` environments (fresh Q each, SR from D*)."""
+    return _metrics(_lifelong(dist, row, seed, size, protocol, size.n_envs))
+
+
+def pretrain(dist: EnvDistribution, row: Row, seed: int, size: Size, protocol: str,
+             t_values: list[int]) -> tuple[RunData, dict[int, Any]]:  # fmt: skip
+    """Lifelong pre-training over ``max(t_values)`` environments; returns its metrics and the SR
+    heuristic as it stood after each T (None for T = 0 or a row without SR)."""
     from planner.knowledge import KnowledgeBase
 
-    out_kb = KnowledgeBase(dist.width, dist.height)
+    snaps: dict[int, Any] = {t: None for t in t_values}
+    n = max(t_values) if t_values else 0
     if n == 0:
         empty = np.zeros((0, size.n_episodes))
         return {"env_return": empty, "shaped_return": empty}, snaps
-    out = run_lifelong(
-        dist,
-        n_envs=n,
-        learner=row.learner,
-        settings=learner_settings(row),
-        use_sr=row.use_sr,
-        seed=seed,
-        kb=out_kb,
-        progress=snapshot,
-        n_episodes=size.n_episodes,
-        max_steps=size.max_steps,
-        protocol=protocol,
-        keep_learners=False,
-    )
-    return _metrics(out.results), snaps
+    kb = KnowledgeBase(dist.width, dist.height)
+
+    def snapshot(i: int, _n: int, _res: Any) -> None:
+        if row.use_sr and (i + 1) in snaps:
+            snaps[i + 1] = sr_table(kb, row, dist.width, dist.height)
+
+    results = _lifelong(dist, row, seed, size, protocol, n, kb=kb, progress=snapshot)
+    return _metrics(results), snaps
 
 
 def search(

@@ -21,9 +21,16 @@ class Row:
     learner: str
     use_sr: bool
     settings: dict[str, Any] = field(default_factory=dict)
+    # Scale of the SR term: H = sr_r_max * D(s,a,s')/D(s). None: the package's R_max (2), i.e.
+    # eq. (7) with V_max = R_max / (1 - gamma). The side study scales it down.
+    sr_r_max: float | None = None
 
 
-Q0VMAX = {"q_init": 20.0}
+Q0VMAX = {"q_init": 20.0}  # V_max = R_max / (1 - gamma) = 2 / 0.1
+# The authors' scripts (JiangshanXu/SR_LLRL, rescue_main_*.py): gamma 0.95, alpha 0.1, and V_max
+# taken from value iteration on the maps, about R_max = 2 when a patient ends the episode; Q
+# starts at that V_max and H = (1 - gamma) V_max D/D(s) <= 0.1.
+CODE = {"gamma": 0.95, "alpha": 0.1, "q_init": 2.0}
 
 ROWS: dict[str, Row] = {
     r.id: r
@@ -58,6 +65,16 @@ ROWS: dict[str, Row] = {
         Row("sarsa_lambda_q0vmax", "Sarsa(λ), Q0 = V_max", "sarsa_lambda", False, Q0VMAX),
         Row("dyna_q_q0vmax", "Dyna-Q, Q0 = V_max", "dyna_q", False, Q0VMAX),
         Row("ms_sarsa_q0vmax", "MS Sarsa, Q0 = V_max", "nstep_sarsa", False, Q0VMAX),
+        Row("sr_sarsa_lambda_h001", "SR Sarsa(λ), H x 0.01", "sarsa_lambda", True, sr_r_max=0.02),
+        Row(
+            "sr_sarsa_lambda_code",
+            "SR Sarsa(λ), authors' script settings",
+            "sarsa_lambda",
+            True,
+            CODE,
+            sr_r_max=0.1,
+        ),
+        Row("sarsa_lambda_code", "Sarsa(λ), authors' script settings", "sarsa_lambda", False, CODE),
     )
 }
 
