@@ -12,7 +12,9 @@ What is measured (one row per learner x grid x SR):
 - The SR table, when on, comes from a short lifelong pre-training (``sr_envs`` environments of
   the same size and learner); on large grids those trajectories rarely reach a patient, so the
   table is mostly zero, but every step still looks it up (the memory traffic is the cost).
-- One warm-up run compiles (or loads) the loop, then ``steps`` env-steps are timed.
+- One warm-up run compiles (or loads) the loop, then ``steps`` env-steps are timed, ``repeats``
+  times (the same seeded run); the best rate is reported (the machine is shared: the best run is
+  the least disturbed one) next to the median.
 - ``stress`` rows: Sarsa(lambda) with ``q_init = 1`` so the TD error is non-zero on almost every
   step and the trace list is walked every step (the lazy zero-TD skip never fires): the worst
   case of the sparse traces.
@@ -44,6 +46,7 @@ class BenchCase:
     seed: int = 0
     sr_envs: int = 5
     stress: bool = False
+    repeats: int = 3
 
     @property
     def grid(self) -> str:
@@ -74,8 +77,11 @@ def _measure(case: BenchCase) -> dict[str, Any]:
     m = dist.sample_seeded(case.seed, 0)
     run_environment(m, case.learner, settings, sr=sr, seed=case.seed, n_episodes=2)  # warm-up
     n_episodes = max(1, case.steps // 200)
-    res = run_environment(m, case.learner, settings, sr=sr, seed=case.seed,
-                          n_episodes=n_episodes)  # fmt: skip
+    runs = []
+    for _ in range(case.repeats):  # the same run again: the best one is the least disturbed
+        res = run_environment(m, case.learner, settings, sr=sr, seed=case.seed,
+                              n_episodes=n_episodes)  # fmt: skip
+        runs.append(res.steps_per_s)
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
         "learner": case.learner,
@@ -84,7 +90,8 @@ def _measure(case: BenchCase) -> dict[str, Any]:
         "stress": case.stress,
         "steps": res.total_steps,
         "seconds": res.elapsed_s,
-        "steps_per_s": res.steps_per_s,
+        "steps_per_s": max(runs),
+        "steps_per_s_median": float(np.median(runs)),
         "mean_env_return": float(np.mean(res.metrics["env_return"])),
         "peak_rss_mb": rss_kb / 1024.0,
         "learner_state_mb": _state_mb(res.learner.state) + (sr.h.nbytes / 2**20 if sr else 0.0),
@@ -155,11 +162,12 @@ def measure(case: BenchCase) -> dict[str, Any]:
 
 
 def default_cases(quick: bool = False, grids: tuple[tuple[int, int], ...] | None = None,
-                  learners: tuple[str, ...] = BENCH_LEARNERS) -> list[BenchCase]:  # fmt: skip
+                  learners: tuple[str, ...] = BENCH_LEARNERS,
+                  steps: int | None = None) -> list[BenchCase]:  # fmt: skip
     """The bench plan: every learner with and without SR on 20x20; SR Sarsa(lambda) (and the
     stress case) on every grid; the other learners with SR on the large grids too."""
     grids = grids or (((20, 20), (200, 200)) if quick else DEFAULT_GRIDS)
-    steps = 1_000_000 if quick else 5_000_000
+    steps = steps or (1_000_000 if quick else 5_000_000)
     cases = []
     for w, h in grids:
         small = w * h <= 400

@@ -212,6 +212,10 @@ class KnowledgeBase:
         src = str(path)
         if not os.path.exists(src):
             raise user_error(src, "file", "no such knowledge base file")
+        with open(src, "rb") as f:
+            magic = f.read(4)
+        if magic != b"PK\x03\x04":  # every .npz is a zip archive
+            raise user_error(src, "file", "corrupt or not a knowledge base (not an .npz archive)")
         try:
             with np.load(src, allow_pickle=False) as z:
                 missing = [k for k in _KEYS if k not in z.files]
