@@ -6,28 +6,33 @@ kernels (:mod:`planner.learners.traces`) and the same :class:`~planner.learners.
 What changes is only *which action the drone takes* (the behaviour policy, whose choice ``a'`` is
 also the Sarsa target's, so the update stays on-policy):
 
-``a = argmax over actions not known blocked of  Q(s, a) + kappa * X(s, a)``   (random ties)
+``a = argmax over moves not known blocked of  Q(s, a) + kappa * X(s, a)``   (random ties)
+
+with ``kappa = inf`` by default, i.e. lexicographic: the best exploration moves first, Q (the
+SR Sarsa(lambda) values) choosing among them, then a uniform random tie-break.
 
 - ``X(s, a)``, the exploration value, is computed each step on the drone's *known map* (what it
   has sensed: its 4 neighbours after every step, as the classical searchers and the flight bridge
   sense; cells never sensed count as passable, the optimistic assumption):
-  ``X(s, a) = max over unvisited cells c of  g(c) * gamma_x ** (1 + d(n_a, c))``, ``n_a`` the
-  neighbour ``a`` leads to and ``d`` the BFS distance over cells not known blocked. It is the
-  value of the best discounted "visit an unvisited cell" bonus reachable through that move, i.e.
-  an exact planning sweep of a count-based bonus (one per cell not visited in this flight) over
-  the known map, in the same shaping spirit as ``H``.
-- ``g(c)``, the bonus of an unvisited cell, is the **people prior** from earlier searches: the
-  cells where the knowledge base's best trajectories end (the patients they reached; in ``D*``
-  these are the sinks of the expert flow, recovered from the SR table itself), smoothed by a
-  Gaussian of ``prior_sigma`` cells, scaled to a maximum of 1, floored at ``prior_floor`` (so every
-  cell is searched eventually). With an empty knowledge base ``g = 1`` everywhere: the explorer is
-  then a frontier explorer with SR Sarsa(lambda) riding along.
-- A move into a cell known to be blocked is never chosen unless every neighbour is blocked (a
-  forced bump). In dynamic maps a cell sensed blocked more than ``stale_after`` steps ago counts as
-  unknown again (as the classical searchers do), and when no target is left under that belief,
-  every blocked cell not sensed just now is forgotten and the sweep is done again.
-- ``epsilon`` (default 0): a random move among the allowed ones with that probability. The
-  paper's undirected epsilon-greedy is what the directed bonus replaces; it stays an option.
+  ``X(s, a) = max over target cells c of  g(c) * gamma_x ** (1 + d(n_a, c))``, ``n_a`` the
+  neighbour ``a`` leads to and ``d`` the BFS distance over cells not believed blocked. It is an
+  exact planning sweep of a count-based bonus (one per cell not yet visited in this flight) over
+  the known map, in the same shaping spirit as ``H``. Targets are the cells not visited in this
+  flight and never sensed blocked (obstacles never enter a patient's cell, so a cell that held
+  an obstacle holds no one).
+- ``g(c)``, the bonus of a target, is the **people prior** from earlier searches: the cells where
+  the knowledge base's best trajectories end (the patients they reached; in ``D*`` these are the
+  sinks of the expert flow, recovered from the SR table itself), smoothed by an edge-corrected
+  Gaussian of ``prior_sigma`` cells, scaled to a maximum of 1 and floored at ``prior_floor`` (so
+  every cell is searched eventually). With an empty knowledge base ``g = 1`` everywhere: the
+  explorer is then a frontier explorer (random tie-breaks) with SR Sarsa(lambda) riding along.
+- A move into a cell believed blocked is never chosen unless every neighbour is blocked (a
+  forced bump). Dynamic maps (``dynamic=True``, the default; identical on static maps): sensed
+  obstacles stay blocked in the plan until no target is reachable; then those sensed more than
+  ``stale_after`` steps ago count as unknown, then all not sensed just now.
+- ``epsilon`` (default 0): a random allowed move with that probability. The paper's undirected
+  epsilon-greedy is what the directed bonus replaces (it costs ~8 steps to the first patient);
+  it stays an option.
 
 With ``explore=False`` the action choice is the paper's epsilon-greedy on Q alone, draw for draw,
 so the learner *is* SR Sarsa(lambda) (tests/test_explorer.py checks Q bit for bit against
@@ -752,6 +757,14 @@ class ExplorerLearner:
 
     def greedy_action(self, s: int) -> int:
         return int(np.argmax(self.q[s]))
+
+    def trajectory(
+        self, start: int, found_cells: list[int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """This flight's best trajectory for ``D*`` (:func:`search_trajectory` on the map it
+        learned): ``(states, actions, next_states)``, for a ``planner.knowledge.Trajectory``
+        with ``env_return = 2 * len(found_cells)`` and ``protocol="paper"``."""
+        return search_trajectory(self.known_map, start, found_cells, self.width, self.height)
 
     # -- checkpoints -------------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
