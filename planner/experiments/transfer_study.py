@@ -106,6 +106,16 @@ def seed_first(runs: list[RunData], ci: int, ti: int, budget: int) -> np.ndarray
     return np.array([first_or_budget(r, budget)[ci, ti].mean() for r in runs])
 
 
+def seed_first_found(runs: list[RunData], ci: int, ti: int) -> np.ndarray:
+    """Per seed: mean steps to the first patient over the test maps where one was found (nan
+    when none was): how the authors' test script averages."""
+    out = []
+    for r in runs:
+        f = r["first"][ci, ti]
+        out.append(float(f[f >= 0].mean()) if (f >= 0).any() else float("nan"))
+    return np.array(out)
+
+
 def seed_found(runs: list[RunData], ci: int, ti: int) -> np.ndarray:
     """Per seed: patients found / patients present, over all test maps."""
     return np.array([r["found"][ci, ti].sum() / max(1, r["n_patients"][ci].sum()) for r in runs])
@@ -160,12 +170,15 @@ def case_table(res: Results, c: Config, ci: int, paper: dict[str, Any] | None) -
     heads = ["performance"] + [f"T = {t}" for t in tv]
     firsts = [mean_ci(seed_first(runs, ci, ti, budget)) for ti in range(len(tv))]
     founds = [mean_ci(seed_found(runs, ci, ti)) for ti in range(len(tv))]
-    lines = [["steps to first patient (ours)"] + [iv.fmt(1) for iv in firsts]]
+    lines = [["steps to first patient (ours; budget if none)"] + [iv.fmt(1) for iv in firsts]]
     if paper:
         lines.append(
             ["steps to first patient (paper)"]
             + [fmt_num(v, 1) for v in _paper_at(paper["first"], tv)]
         )
+    # The authors' test script averages steps only over the searches that found someone.
+    cond = [mean_ci(seed_first_found(runs, ci, ti)) for ti in range(len(tv))]
+    lines.append(["steps to first, searches that found one (ours)"] + [iv.fmt(1) for iv in cond])
     lines.append(["patients found rate (ours)"] + [iv.fmt(2) for iv in founds])
     if paper:
         lines.append(
