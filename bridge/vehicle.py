@@ -46,6 +46,7 @@ from typing import Any
 
 from bridge.errors import BridgeError, LinkLost
 from bridge.flavours import Flavour, KeepAlive, flavour_class
+from bridge.flavours.base import NOT_ARMED_MESSAGE
 from bridge.geo import GeoFrame
 from bridge.mavlink import AUTOPILOT_COMPONENT_ID, Link, mavlink
 from bridge.safety import SafetyLimits, check_setpoint
@@ -465,6 +466,8 @@ class Vehicle:
         if altitude_m > self.safety.max_alt_m:
             raise BridgeError(f"flight altitude {altitude_m:g} m is above the mission's "
                               f"maximum of {self.safety.max_alt_m:g} m")
+        if not self.armed and not self.arm:
+            raise BridgeError(NOT_ARMED_MESSAGE)  # before any command goes out
         self.altitude_m = float(altitude_m)
         self.keepalive.kick()
         self._locate_local_frame()
