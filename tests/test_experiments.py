@@ -165,6 +165,18 @@ def test_own_lifelong_loop_matches_run_lifelong() -> None:
         assert np.array_equal(a[k], b[k]), k
 
 
+def test_searchers_start_where_the_learner_starts() -> None:
+    from planner.experiments import engine
+    from planner.lifelong import depth_first
+
+    dist = engine.distribution({})
+    for j in range(4):
+        k = engine.TEST_MAP_BASE + j
+        m = dist.sample_seeded(5, k)
+        res = depth_first(m, step_budget=5, seed=5, env_id=k, protocol="mission")
+        assert engine.test_start(m, 5, k) == res.start
+
+
 def test_cli_runs_a_study_and_rejects_bad_input(tmp_path: Path, capsys) -> None:
     out = tmp_path / "t"
     assert cli_main(["experiment", "traces", "--quick", "--seeds", "1", "--out", str(out),
