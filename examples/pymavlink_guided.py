@@ -41,8 +41,9 @@ def local_position(conn: mavutil.mavfile, timeout: float = 3.0) -> tuple[float, 
 
 def main(url: str = "udpout:127.0.0.1:14560") -> tuple[float, float, float]:
     conn = mavutil.mavlink_connection(url, source_system=255, source_component=190)
-    conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
-                            0, 0, 0)  # udpout: the vehicle learns our address from this
+    conn.mav.heartbeat_send(
+        mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+    )  # udpout: the vehicle learns our address from this
     if conn.wait_heartbeat(timeout=5) is None:
         raise SystemExit(f"no heartbeat on {url}")
     print(f"heartbeat from system {conn.target_system}, mode {conn.flightmode}")
@@ -51,9 +52,19 @@ def main(url: str = "udpout:127.0.0.1:14560") -> tuple[float, float, float]:
     assert ack(conn, mavutil.mavlink.MAV_CMD_DO_SET_MODE) == 0, "GUIDED refused"
     conn.arducopter_arm()
     assert ack(conn, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == 0, "arming refused"
-    conn.mav.command_long_send(conn.target_system, conn.target_component,
-                               mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0,
-                               0, 0, 0, 0, 0, 0, ALTITUDE_M)
+    conn.mav.command_long_send(
+        conn.target_system,
+        conn.target_component,
+        mavutil.mavlink.MAV_CMD_NAV_TAKEOFF,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        ALTITUDE_M,
+    )
     assert ack(conn, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF) == 0, "takeoff refused"
     while -local_position(conn)[2] < ALTITUDE_M - 0.5:  # climb (instant on the mock)
         pass
@@ -61,8 +72,23 @@ def main(url: str = "udpout:127.0.0.1:14560") -> tuple[float, float, float]:
     n0, e0, _ = local_position(conn)
     print("one cell north")
     conn.mav.set_position_target_local_ned_send(
-        0, conn.target_system, conn.target_component, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
-        POSITION_ONLY, n0 + CELL_M, e0, -ALTITUDE_M, 0, 0, 0, 0, 0, 0, 0, 0)
+        0,
+        conn.target_system,
+        conn.target_component,
+        mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+        POSITION_ONLY,
+        n0 + CELL_M,
+        e0,
+        -ALTITUDE_M,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
     end = time.monotonic() + 30
     while time.monotonic() < end:
         n, e, d = local_position(conn)

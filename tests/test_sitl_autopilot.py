@@ -233,7 +233,10 @@ def test_arrival_messages_in_documented_order(world, flavour):
     fly_up(h)
     msgs = goto(h, 0, 1)
     assert Harness.types(msgs) == ["DISTANCE_SENSOR"] * 4 + [
-        "OBSTACLE_DISTANCE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"]
+        "OBSTACLE_DISTANCE",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+    ]
     ds = msgs[:4]
     assert [(d.id, d.orientation) for d in ds] == [(0, 0), (1, 2), (2, 4), (3, 6)]
     assert all(d.max_distance == 150 * CELL for d in ds)
@@ -257,10 +260,18 @@ def test_patient_detected_at_arrival_and_at_2hz(world):
     assert Harness.types(msgs).count("GLOBAL_POSITION_INT") == 7
     last = msgs[-8:]
     assert Harness.types(last) == ["DISTANCE_SENSOR"] * 4 + [
-        "OBSTACLE_DISTANCE", "NAMED_VALUE_INT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"]
+        "OBSTACLE_DISTANCE",
+        "NAMED_VALUE_INT",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+    ]
     nvi = last[5]
     assert (nvi.name, nvi.value, nvi.get_srcSystem(), nvi.get_srcComponent()) == (
-        "PATIENT", 0, 1, 191)
+        "PATIENT",
+        0,
+        1,
+        191,
+    )
     h.advance(1.2, step=0.05)
     assert len(Harness.of(h.take(), "NAMED_VALUE_INT")) == 2  # 2 Hz while it stays
 
@@ -272,8 +283,9 @@ def test_obstacle_and_edge_refusal(world):
     msgs = goto(h, 1, 1)  # an obstacle
     st = Harness.of(msgs, "STATUSTEXT")
     assert len(st) == 1 and st[0].text == "target blocked" and st[0].severity == 4
-    assert Harness.types(msgs)[0] == "STATUSTEXT" and Harness.types(msgs)[-1] == \
-        "GLOBAL_POSITION_INT"
+    assert (
+        Harness.types(msgs)[0] == "STATUSTEXT" and Harness.types(msgs)[-1] == "GLOBAL_POSITION_INT"
+    )
     lp = Harness.of(msgs, "LOCAL_POSITION_NED")[0]
     assert (lp.x, lp.y) == (10.0, 0.0) and h.ap.cell() == (0, 1)
     assert h.ap.counters.bumps == 1
@@ -302,7 +314,10 @@ def test_repeat_of_current_cell_resends_senses_without_detector(world):
     h.take()
     msgs = goto(h, 4, 3)
     assert Harness.types(msgs) == ["DISTANCE_SENSOR"] * 4 + [
-        "OBSTACLE_DISTANCE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"]
+        "OBSTACLE_DISTANCE",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+    ]
     assert h.ap.counters.keepalives >= 1 and h.ap.counters.setpoints_accepted == 1
 
 
@@ -328,8 +343,11 @@ def test_ardupilot_global_int_setpoint(world):
     h = harness(world, "ardupilot")
     fly_up(h)
     lat, lon = geo.cell_to_global(1, 0)
-    h.send(h.mav.set_position_target_global_int_encode(
-        0, 1, 1, 6, 0xDF8, round(lat * 1e7), round(lon * 1e7), 10.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    h.send(
+        h.mav.set_position_target_global_int_encode(
+            0, 1, 1, 6, 0xDF8, round(lat * 1e7), round(lon * 1e7), 10.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     h.take()
     assert h.ap.cell() == (1, 0)
     h.advance(0.2)
@@ -400,8 +418,16 @@ def test_telemetry_streams_and_health(world):
     msgs = h.take()
     n = len(Harness.of(msgs, "GLOBAL_POSITION_INT"))
     assert 9 <= n <= 12
-    for name in ("SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "GPS_RAW_INT",
-                 "HOME_POSITION", "ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD"):
+    for name in (
+        "SYS_STATUS",
+        "BATTERY_STATUS",
+        "EXTENDED_SYS_STATE",
+        "GPS_RAW_INT",
+        "HOME_POSITION",
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "VFR_HUD",
+    ):
         assert Harness.of(msgs, name), name
     ss = Harness.of(msgs, "SYS_STATUS")[0]
     for bit in (0x1, 0x2, 0x4, 0x20, 0x100000, 0x10000000):  # gyro accel mag GPS fence prearm
@@ -502,8 +528,16 @@ def test_dynamic_obstacles_move_by_the_kernel_once_per_accepted_setpoint():
     w = world_arrays(m)
     rng = spawn(5, 3, 0)
     for i in range(30):
-        move_obstacles(w["obst"], w["dyn_pos"], w["no_go"], (i + 1) % 2 * m.width, m.move_prob,
-                       m.width, m.height, rng)
+        move_obstacles(
+            w["obst"],
+            w["dyn_pos"],
+            w["no_go"],
+            (i + 1) % 2 * m.width,
+            m.move_prob,
+            m.width,
+            m.height,
+            rng,
+        )
     assert np.array_equal(w["obst"], obst)
     assert np.array_equal(run(seed=5)[1], obst)  # seeded: reproducible
     assert not np.array_equal(run(seed=6)[1], obst)
@@ -547,8 +581,11 @@ def test_ardupilot_guided_mode_waypoint(world):
     h = harness(world, "ardupilot")
     fly_up(h)
     lat, lon = geo.cell_to_global(0, 2)
-    h.send(h.mav.mission_item_int_encode(1, 1, 0, 6, 16, 2, 1, 0, 0, 0, 0,
-                                         round(lat * 1e7), round(lon * 1e7), 10.0))
+    h.send(
+        h.mav.mission_item_int_encode(
+            1, 1, 0, 6, 16, 2, 1, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 10.0
+        )
+    )
     msgs = h.take()
     assert Harness.of(msgs, "MISSION_ACK")[0].type == 0 and h.ap.cell() == (0, 2)
     h.send(h.mav.mission_item_int_encode(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 0, 0, 10.0))

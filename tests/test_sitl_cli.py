@@ -25,8 +25,19 @@ def picture(tmp_path: Path) -> Path:
 
 
 def test_map_picture_runs_and_prints_how_to_connect(picture, capsys):
-    rc = main(["sitl", "--map", str(picture), "--bind", "127.0.0.1:0", "--duration", "0.3",
-               "--flavour", "ardupilot"])
+    rc = main(
+        [
+            "sitl",
+            "--map",
+            str(picture),
+            "--bind",
+            "127.0.0.1:0",
+            "--duration",
+            "0.3",
+            "--flavour",
+            "ardupilot",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0
     assert "..P\n.#.\nD..\n" in out  # the map with the drone on its start cell
@@ -35,8 +46,19 @@ def test_map_picture_runs_and_prints_how_to_connect(picture, capsys):
 
 
 def test_mission_file_defaults(capsys):
-    rc = main(["sitl", "--mission", str(ROOT / "missions" / "quake_a.yaml"), "--bind",
-               "127.0.0.1:0", "--duration", "0.2", "--speed", "3"])
+    rc = main(
+        [
+            "sitl",
+            "--mission",
+            str(ROOT / "missions" / "quake_a.yaml"),
+            "--bind",
+            "127.0.0.1:0",
+            "--duration",
+            "0.2",
+            "--speed",
+            "3",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and "px4 mock (3 m/s), system 1" in out
     assert out.count("\n") > 20  # the 20 x 20 truth picture
@@ -64,9 +86,24 @@ def test_planner_sitl_process_flies_for_a_pymavlink_client(picture):
     from pymavlink import mavutil
 
     proc = subprocess.Popen(
-        [sys.executable, "-m", "planner", "sitl", "--map", str(picture), "--bind",
-         "127.0.0.1:0", "--flavour", "ardupilot", "--quiet", "--duration", "20"],
-        stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "planner",
+            "sitl",
+            "--map",
+            str(picture),
+            "--bind",
+            "127.0.0.1:0",
+            "--flavour",
+            "ardupilot",
+            "--quiet",
+            "--duration",
+            "20",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         r, _, _ = select.select([proc.stdout], [], [], 30)
         line = proc.stdout.readline() if r else ""
@@ -86,10 +123,15 @@ def test_planner_sitl_process_flies_for_a_pymavlink_client(picture):
                 break
         else:
             raise AssertionError("no takeoff ack")
-        c.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0xDF8, 10, 0, -10, 0, 0, 0, 0, 0,
-                                                 0, 0, 0)
-        m = c.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=3,
-                         condition="LOCAL_POSITION_NED.x > 9")
+        c.mav.set_position_target_local_ned_send(
+            0, 1, 1, 1, 0xDF8, 10, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+        m = c.recv_match(
+            type="LOCAL_POSITION_NED",
+            blocking=True,
+            timeout=3,
+            condition="LOCAL_POSITION_NED.x > 9",
+        )
         assert m is not None and m.x == 10.0
         c.close()
     finally:

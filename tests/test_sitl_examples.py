@@ -56,7 +56,10 @@ def test_pymavlink_guided_example_flies_the_ardupilot_mock(world):
         # as a user runs it: its own process, MAVLINK20 set inside the script
         out = subprocess.run(
             [sys.executable, str(EXAMPLES / "pymavlink_guided.py"), f"udpout:127.0.0.1:{port}"],
-            capture_output=True, text=True, timeout=60)
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         mk.stop()
     assert out.returncode == 0, out.stderr

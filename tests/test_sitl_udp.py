@@ -44,8 +44,9 @@ def mock(request, world):
 
 
 def client(port: int) -> mavutil.mavfile:
-    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
-                                   source_component=190)
+    c = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=255, source_component=190
+    )
     c.mav.heartbeat_send(6, 8, 0, 0, 0)  # udpout: the mock learns our address
     return c
 
@@ -111,7 +112,8 @@ def test_garbage_and_bad_crc_do_not_stop_it(world):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         good = ml.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(
-            ml.MAVLink(None, 255, 190))
+            ml.MAVLink(None, 255, 190)
+        )
         bad = bytearray(good)
         bad[-1] ^= 0xFF
         for junk in (os.urandom(300), b"\xfd\xff\x00", bytes(bad), b"\xfe" * 40, b""):
@@ -122,8 +124,9 @@ def test_garbage_and_bad_crc_do_not_stop_it(world):
         end = time.monotonic() + 3
         acks = []
         while not acks and time.monotonic() < end:
-            acks = [m for m in parser.parse_buffer(s.recv(65535)) or []
-                    if m.get_type() == "COMMAND_ACK"]
+            acks = [
+                m for m in parser.parse_buffer(s.recv(65535)) or [] if m.get_type() == "COMMAND_ACK"
+            ]
         assert acks and acks[0].result == 0
         assert mk.counters.rx_bad_crc >= 1 and mk.autopilot.armed
     finally:
@@ -149,8 +152,12 @@ def round_trips(port: int, n: int) -> tuple[float, float]:
         pp = list(p) + [0] * (7 - len(p))
         s.sendto(ml.MAVLink_command_long_message(1, 1, cmd, 0, *pp).pack(mav), dest)
         wait("COMMAND_ACK")
-    sps = [ml.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, 1, 0xDF8, 0.0, x * 10.0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav) for x in (1, 0)]
+    sps = [
+        ml.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0xDF8, 0.0, x * 10.0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0
+        ).pack(mav)
+        for x in (1, 0)
+    ]
     lat = []
     t0 = time.perf_counter()
     for i in range(n):
@@ -228,9 +235,19 @@ def test_mavproxy_connects_shows_mode_and_loads_parameters(world, tmp_path, flav
     mk = MockAutopilot(*world, flavour=flavour)
     port = mk.start_in_thread()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpout:127.0.0.1:{port}",
-         "--non-interactive", "--daemon"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, env=_mavproxy_env())
+        [
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=udpout:127.0.0.1:{port}",
+            "--non-interactive",
+            "--daemon",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        cwd=tmp_path,
+        env=_mavproxy_env(),
+    )
     out = b""
     try:
         end = time.monotonic() + 25

@@ -84,8 +84,9 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
 
     gm = load_map(args.map, dynamic=args.dynamic, move_prob=args.move_prob)
     try:
-        geo = GeoFrame(args.lat, args.lon, args.alt, args.cell_m, gm.width, gm.height,
-                       heading_deg=args.heading)
+        geo = GeoFrame(
+            args.lat, args.lon, args.alt, args.cell_m, gm.width, gm.height, heading_deg=args.heading
+        )
     except ValueError as exc:
         raise UserError(f"{args.map}: geo frame: {exc}") from None
     return gm, geo, {"flavour": "px4", "instant": True, "speed": 5.0, "seed": 0, "sysid": 1}
@@ -111,8 +112,16 @@ def run(args: argparse.Namespace) -> int:
     try:
         for a in [args.bind, *args.out]:
             parse_address(a)
-        mock = MockAutopilot(gm, geo, flavour=flavour, instant=instant, speed_mps=speed,
-                             seed=seed, sysid=sysid, telemetry_hz=args.telemetry_hz)
+        mock = MockAutopilot(
+            gm,
+            geo,
+            flavour=flavour,
+            instant=instant,
+            speed_mps=speed,
+            seed=seed,
+            sysid=sysid,
+            telemetry_hz=args.telemetry_hz,
+        )
         port = mock.serve(args.bind, args.out)
     except (ValueError, OSError) as exc:
         raise UserError(f"sitl: {exc}") from None
@@ -120,9 +129,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         sys.stdout.write(format_map(gm, drone=ap.s))
     how = "instant" if instant else f"{speed:g} m/s"
-    print(f"planner sitl: {flavour} mock ({how}), system {sysid}, on udp {mock.host}:{port}; "
-          f"connect with udpout:{mock.host}:{port} (MAVSDK: udpout://{mock.host}:{port})"
-          + (f"; sending to {', '.join(args.out)}" if args.out else ""), flush=True)
+    print(
+        f"planner sitl: {flavour} mock ({how}), system {sysid}, on udp {mock.host}:{port}; "
+        f"connect with udpout:{mock.host}:{port} (MAVSDK: udpout://{mock.host}:{port})"
+        + (f"; sending to {', '.join(args.out)}" if args.out else ""),
+        flush=True,
+    )
     t_end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while t_end is None or time.monotonic() < t_end:
@@ -131,14 +143,20 @@ def run(args: argparse.Namespace) -> int:
             if not args.quiet and t_end is None:
                 c = ap.counters
                 x, y = ap.cell()
-                print(f"sitl: {ap.mode} {'armed' if ap.armed else 'disarmed'} cell ({x}, {y}) "
-                      f"alt {ap.alt:.1f} m; setpoints {c.setpoints_accepted}, moves {c.moves}, "
-                      f"bumps {c.bumps}", flush=True)
+                print(
+                    f"sitl: {ap.mode} {'armed' if ap.armed else 'disarmed'} cell ({x}, {y}) "
+                    f"alt {ap.alt:.1f} m; setpoints {c.setpoints_accepted}, moves {c.moves}, "
+                    f"bumps {c.bumps}",
+                    flush=True,
+                )
     except KeyboardInterrupt:
         pass
     finally:
         mock.stop()
     c = ap.counters
-    print(f"planner sitl: stopped; {c.setpoints_accepted} setpoints accepted, {c.moves} moves, "
-          f"{c.bumps} bumps, {c.commands} commands", flush=True)
+    print(
+        f"planner sitl: stopped; {c.setpoints_accepted} setpoints accepted, {c.moves} moves, "
+        f"{c.bumps} bumps, {c.commands} commands",
+        flush=True,
+    )
     return 0

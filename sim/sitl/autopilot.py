@@ -85,8 +85,7 @@ MSG_OBSTACLE_DISTANCE = 330
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, motors, geofence, AHRS, logging,
 # battery, pre-arm checks passed. All present, enabled and healthy.
 SENSORS = (
-    0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x8000 | 0x100000 | 0x200000 | 0x1000000 | 0x2000000
-    | 0x10000000
+    0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x8000 | 0x100000 | 0x200000 | 0x1000000 | 0x2000000 | 0x10000000
 )
 
 # MAV_PROTOCOL_CAPABILITY: PARAM_FLOAT, MISSION_INT, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED,
@@ -182,8 +181,9 @@ class Autopilot:
         self.rng = spawn(seed, 3, 0)  # dynamic obstacles' stream (INTERFACES "Randomness")
         self._dynamic = bool(gridmap.dynamic and len(self.dyn_pos) and gridmap.move_prob > 0)
         if self._dynamic:  # compile before the first setpoint, not during it
-            move_obstacles(self.obst.copy(), self.dyn_pos.copy(), self.no_go, -1, 0.0, w, h,
-                           self.rng.copy())
+            move_obstacles(
+                self.obst.copy(), self.dyn_pos.copy(), self.no_go, -1, 0.0, w, h, self.rng.copy()
+            )
 
         if start is None:
             s0 = int(gridmap.starts[0])
@@ -311,25 +311,67 @@ class Autopilot:
     def _heartbeat(self) -> bytes:
         f = self.flavour
         return self.ap.msg(
-            "HEARTBEAT", fl.MAV_TYPE_QUADROTOR, f.autopilot, f.base_mode(self.mode, self.armed),
-            f.custom_mode(self.mode), MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY, 3,
+            "HEARTBEAT",
+            fl.MAV_TYPE_QUADROTOR,
+            f.autopilot,
+            f.base_mode(self.mode, self.armed),
+            f.custom_mode(self.mode),
+            MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY,
+            3,
         )
 
     def _detector_heartbeat(self) -> bytes:
-        return self.det.msg("HEARTBEAT", MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
-                            MAV_STATE_ACTIVE, 3)
+        return self.det.msg(
+            "HEARTBEAT",
+            MAV_TYPE_ONBOARD_CONTROLLER,
+            MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            MAV_STATE_ACTIVE,
+            3,
+        )
 
     def _sys_status(self, now: float) -> list[bytes]:
         volt = int(14000 + 2800 * self.battery_pct / 100.0)  # 4S: 14.0 V empty .. 16.8 V full
         cur = 1500 if self.armed else 50
-        return [self.ap.msg("SYS_STATUS", SENSORS, SENSORS, SENSORS, 100, volt, cur,
-                            int(self.battery_pct), 0, 0, 0, 0, 0, 0)]
+        return [
+            self.ap.msg(
+                "SYS_STATUS",
+                SENSORS,
+                SENSORS,
+                SENSORS,
+                100,
+                volt,
+                cur,
+                int(self.battery_pct),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        ]
 
     def _battery(self, now: float) -> list[bytes]:
         volt = int(14000 + 2800 * self.battery_pct / 100.0)
         cells = (volt,) + (65535,) * 9
-        return [self.ap.msg("BATTERY_STATUS", 0, 1, 1, 32767, cells, 1500 if self.armed else 50,
-                            -1, -1, int(self.battery_pct), 0, 1)]
+        return [
+            self.ap.msg(
+                "BATTERY_STATUS",
+                0,
+                1,
+                1,
+                32767,
+                cells,
+                1500 if self.armed else 50,
+                -1,
+                -1,
+                int(self.battery_pct),
+                0,
+                1,
+            )
+        ]
 
     def _ext_state(self, now: float) -> list[bytes]:
         return [self.ap.msg("EXTENDED_SYS_STATE", 0, self.landed)]
@@ -337,26 +379,73 @@ class Autopilot:
     def _gps_raw(self, now: float) -> list[bytes]:
         lat, lon = self._latlon_e7()
         vel = int(math.hypot(self.vn, self.ve) * 100)
-        return [self.ap.msg("GPS_RAW_INT", self._us(now), 3, lat, lon,
-                            int((self.geo.alt0_m + self.alt) * 1000), 70, 100, vel, 65535, 14)]
+        return [
+            self.ap.msg(
+                "GPS_RAW_INT",
+                self._us(now),
+                3,
+                lat,
+                lon,
+                int((self.geo.alt0_m + self.alt) * 1000),
+                70,
+                100,
+                vel,
+                65535,
+                14,
+            )
+        ]
 
     def _home_position(self, now: float) -> list[bytes]:
         hn, he, hd = self.home
         lat, lon, alt = self.geo.ned_to_global(hn, he, hd)
-        return [self.ap.msg("HOME_POSITION", int(round(lat * 1e7)), int(round(lon * 1e7)),
-                            int(alt * 1000), hn, he, hd, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                            self._us(now))]
+        return [
+            self.ap.msg(
+                "HOME_POSITION",
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                int(alt * 1000),
+                hn,
+                he,
+                hd,
+                (1.0, 0.0, 0.0, 0.0),
+                0.0,
+                0.0,
+                0.0,
+                self._us(now),
+            )
+        ]
 
     def _local_position(self, now: float) -> list[bytes]:
-        return [self.ap.msg("LOCAL_POSITION_NED", self._tb(now), self.n, self.e, -self.alt,
-                            self.vn, self.ve, self.vd)]
+        return [
+            self.ap.msg(
+                "LOCAL_POSITION_NED",
+                self._tb(now),
+                self.n,
+                self.e,
+                -self.alt,
+                self.vn,
+                self.ve,
+                self.vd,
+            )
+        ]
 
     def _global_position(self, now: float) -> list[bytes]:
         lat, lon = self._latlon_e7()
         hdg = int(round(math.degrees(self.geo.yaw_rad) * 100)) % 36000
-        return [self.ap.msg("GLOBAL_POSITION_INT", self._tb(now), lat, lon,
-                            int((self.geo.alt0_m + self.alt) * 1000), int(self.alt * 1000),
-                            int(self.vn * 100), int(self.ve * 100), int(self.vd * 100), hdg)]
+        return [
+            self.ap.msg(
+                "GLOBAL_POSITION_INT",
+                self._tb(now),
+                lat,
+                lon,
+                int((self.geo.alt0_m + self.alt) * 1000),
+                int(self.alt * 1000),
+                int(self.vn * 100),
+                int(self.ve * 100),
+                int(self.vd * 100),
+                hdg,
+            )
+        ]
 
     def _attitude(self, now: float) -> list[bytes]:
         yaw = math.remainder(self.geo.yaw_rad, 2 * math.pi)
@@ -365,8 +454,17 @@ class Autopilot:
     def _vfr_hud(self, now: float) -> list[bytes]:
         gs = math.hypot(self.vn, self.ve)
         hdg = int(round(math.degrees(self.geo.yaw_rad))) % 360
-        return [self.ap.msg("VFR_HUD", gs, gs, hdg, 40 if self.armed else 0,
-                            self.geo.alt0_m + self.alt, -self.vd)]
+        return [
+            self.ap.msg(
+                "VFR_HUD",
+                gs,
+                gs,
+                hdg,
+                40 if self.armed else 0,
+                self.geo.alt0_m + self.alt,
+                -self.vd,
+            )
+        ]
 
     def _in_setpoint_mode(self) -> bool:
         return self.flavour.behaviour(self.mode) == fl.SETPOINTS
@@ -375,22 +473,69 @@ class Autopilot:
         if not self._in_setpoint_mode() or self._target_frame != "local":
             return []
         n, e = self._cell_ne(self.goal)
-        return [self.ap.msg("POSITION_TARGET_LOCAL_NED", self._tb(now), 1, self._target_mask,
-                            n, e, -self.target_alt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
+        return [
+            self.ap.msg(
+                "POSITION_TARGET_LOCAL_NED",
+                self._tb(now),
+                1,
+                self._target_mask,
+                n,
+                e,
+                -self.target_alt,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        ]
 
     def _target_global(self, now: float) -> list[bytes]:
         if not self._in_setpoint_mode() or self._target_frame != "global":
             return []
         n, e = self._cell_ne(self.goal)
         lat, lon, _ = self.geo.ned_to_global(n, e, 0.0)
-        return [self.ap.msg("POSITION_TARGET_GLOBAL_INT", self._tb(now), 6, self._target_mask,
-                            int(round(lat * 1e7)), int(round(lon * 1e7)), self.target_alt,
-                            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
+        return [
+            self.ap.msg(
+                "POSITION_TARGET_GLOBAL_INT",
+                self._tb(now),
+                6,
+                self._target_mask,
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                self.target_alt,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        ]
 
     def _autopilot_version(self, now: float) -> list[bytes]:
         f = self.flavour
-        return [self.ap.msg("AUTOPILOT_VERSION", CAPABILITIES, f.flight_sw_version, 0, 0, 0,
-                            (0,) * 8, (0,) * 8, (0,) * 8, 0, 0, 0x5157414B45000000 | self.sysid)]
+        return [
+            self.ap.msg(
+                "AUTOPILOT_VERSION",
+                CAPABILITIES,
+                f.flight_sw_version,
+                0,
+                0,
+                0,
+                (0,) * 8,
+                (0,) * 8,
+                (0,) * 8,
+                0,
+                0,
+                0x5157414B45000000 | self.sysid,
+            )
+        ]
 
     def _senses(self) -> tuple[list[int], list[int]]:
         """Distances (cm) for the 4 sensors and the 72 OBSTACLE_DISTANCE sectors."""
@@ -426,13 +571,27 @@ class Autopilot:
         tb = self._tb(now)
         mx = self._max_cm
         pack = self.ap.msg
-        return [pack("DISTANCE_SENSOR", tb, 10, mx, d4[i], 0, sid, orient, 255)
-                for i, (sid, orient, _dx, _dy) in enumerate(SENSORS_4)]
+        return [
+            pack("DISTANCE_SENSOR", tb, 10, mx, d4[i], 0, sid, orient, 255)
+            for i, (sid, orient, _dx, _dy) in enumerate(SENSORS_4)
+        ]
 
     def _obstacle_distance(self, now: float) -> list[bytes]:
         _, sectors = self._senses()
-        return [self.ap.msg("OBSTACLE_DISTANCE", self._us(now), 0, sectors, 5, 10,
-                            self._max_cm, 5.0, 0.0, MAV_FRAME_BODY_FRD)]
+        return [
+            self.ap.msg(
+                "OBSTACLE_DISTANCE",
+                self._us(now),
+                0,
+                sectors,
+                5,
+                10,
+                self._max_cm,
+                5.0,
+                0.0,
+                MAV_FRAME_BODY_FRD,
+            )
+        ]
 
     def _patient_here(self) -> int:
         return int(self.patient_of[self.s])
@@ -462,8 +621,9 @@ class Autopilot:
         self._due[MSG_HEARTBEAT] = now + self._iv[MSG_HEARTBEAT]
 
     def _ack(self, command: int, result: int, frame: Frame, dest: Any) -> None:
-        self.outbox.append((self.ap.msg("COMMAND_ACK", command, result, 0, 0, frame.sysid,
-                                        frame.compid), dest))
+        self.outbox.append(
+            (self.ap.msg("COMMAND_ACK", command, result, 0, 0, frame.sysid, frame.compid), dest)
+        )
 
     # ------------------------------------------------------------------------------ receive
 
@@ -526,8 +686,10 @@ class Autopilot:
         elif cmd == CMD_NAV_RTL:
             res = self._set_mode("RTL", now)
         elif cmd in (CMD_REQUEST_MESSAGE, CMD_GET_HOME_POSITION, CMD_REQUEST_CAPABILITIES):
-            mid = {CMD_GET_HOME_POSITION: MSG_HOME_POSITION,
-                   CMD_REQUEST_CAPABILITIES: MSG_AUTOPILOT_VERSION}.get(cmd)
+            mid = {
+                CMD_GET_HOME_POSITION: MSG_HOME_POSITION,
+                CMD_REQUEST_CAPABILITIES: MSG_AUTOPILOT_VERSION,
+            }.get(cmd)
             if mid is None:
                 mid = int(p[0]) if math.isfinite(p[0]) else -1
             b = self._builders.get(mid)
@@ -757,8 +919,14 @@ class Autopilot:
 
     def _param_value(self, name: str) -> bytes:
         v, t = self.params[name]
-        return self.ap.msg("PARAM_VALUE", name, self.flavour.encode_param(v, t), t,
-                           len(self._param_names), self._param_names.index(name))
+        return self.ap.msg(
+            "PARAM_VALUE",
+            name,
+            self.flavour.encode_param(v, t),
+            t,
+            len(self._param_names),
+            self._param_names.index(name),
+        )
 
     def _on_param_list(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
         if not self._for_me(msg):
@@ -813,8 +981,14 @@ class Autopilot:
     def _on_mission_request_list(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
         if not self._for_me(msg):
             return
-        self.outbox.append((self.ap.msg("MISSION_COUNT", fr.sysid, fr.compid, 0,
-                                        getattr(msg, "mission_type", 0)), src))
+        self.outbox.append(
+            (
+                self.ap.msg(
+                    "MISSION_COUNT", fr.sysid, fr.compid, 0, getattr(msg, "mission_type", 0)
+                ),
+                src,
+            )
+        )
 
     def _on_timesync(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our clock, echoing theirs
@@ -831,8 +1005,14 @@ class Autopilot:
             self._note_setpoint(now)
             ok = self._setpoint_usable()
         result = 0 if ok else (1 if msg.current == 2 else 3)  # ACCEPTED, ERROR, UNSUPPORTED
-        self.outbox.append((self.ap.msg("MISSION_ACK", fr.sysid, fr.compid, result,
-                                        getattr(msg, "mission_type", 0)), src))
+        self.outbox.append(
+            (
+                self.ap.msg(
+                    "MISSION_ACK", fr.sysid, fr.compid, result, getattr(msg, "mission_type", 0)
+                ),
+                src,
+            )
+        )
         if not ok:
             self.counters.setpoints_ignored += msg.current == 2
             return
@@ -854,11 +1034,13 @@ class Autopilot:
         if opcode in (1, 2):  # TerminateSession, ResetSessions
             reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, 128, 0, opcode, 0, 0, 0)
         else:
-            reply = struct.pack("<HBBBBBBIB", (seq + 1) & 0xFFFF, session, 129, 1, opcode, 0,
-                                0, 0, 7)  # ERR_UnknownCommand
+            reply = struct.pack(
+                "<HBBBBBBIB", (seq + 1) & 0xFFFF, session, 129, 1, opcode, 0, 0, 0, 7
+            )  # ERR_UnknownCommand
         payload = list(reply) + [0] * (251 - len(reply))
-        self.outbox.append((self.ap.msg("FILE_TRANSFER_PROTOCOL", 0, fr.sysid, fr.compid,
-                                        payload), src))
+        self.outbox.append(
+            (self.ap.msg("FILE_TRANSFER_PROTOCOL", 0, fr.sysid, fr.compid, payload), src)
+        )
 
     # ------------------------------------------------------------------------------ setpoints
 
@@ -999,8 +1181,16 @@ class Autopilot:
         if self._obst_pending:
             self._obst_pending = False
             if self._dynamic:
-                move_obstacles(self.obst, self.dyn_pos, self.no_go, self.s, self.map.move_prob,
-                               self.w, self.h, self.rng)
+                move_obstacles(
+                    self.obst,
+                    self.dyn_pos,
+                    self.no_go,
+                    self.s,
+                    self.map.move_prob,
+                    self.w,
+                    self.h,
+                    self.rng,
+                )
                 self._obst_version += 1
                 self.counters.obstacle_updates += 1
 
@@ -1033,8 +1223,9 @@ class Autopilot:
     def next_deadline(self) -> float:
         """When :meth:`tick` next has something to do."""
         t = min(self._due[m] for m, iv in self._iv.items() if iv > 0) if self._iv else 1e18
-        if not self.instant and (self._leg is not None or self._free is not None
-                                 or self.alt != self.target_alt):
+        if not self.instant and (
+            self._leg is not None or self._free is not None or self.alt != self.target_alt
+        ):
             t = min(t, self._last_tick + 0.02)
         if self.flavour.needs_stream and self.mode == "OFFBOARD":
             t = min(t, self._last_sp + self.params["COM_OF_LOSS_T"][0] + 0.001)
@@ -1067,8 +1258,12 @@ class Autopilot:
                 if mid == MSG_HEARTBEAT:
                     out.append((self._detector_heartbeat(), None))
         if self._patient_here() >= 0 and now - self._last_patient_tx >= 0.5:
-            out.append((self.det.msg("NAMED_VALUE_INT", self._tb(now), "PATIENT",
-                                     self._patient_here()), None))
+            out.append(
+                (
+                    self.det.msg("NAMED_VALUE_INT", self._tb(now), "PATIENT", self._patient_here()),
+                    None,
+                )
+            )
             self._last_patient_tx = now
 
     def _motion(self, dt: float, now: float) -> None:

@@ -173,8 +173,16 @@ class Encoder:
         self.seq = (seq + 1) & 0xFF
         signed = self.signer is not None
         body = (
-            _HDR2.pack(len(p), 1 if signed else 0, 0, seq, self.sysid, self.compid,
-                       msgid & 0xFFFF, msgid >> 16)
+            _HDR2.pack(
+                len(p),
+                1 if signed else 0,
+                0,
+                seq,
+                self.sysid,
+                self.compid,
+                msgid & 0xFFFF,
+                msgid >> 16,
+            )
             + p
         )
         crc = _rev16(binascii.crc_hqx((body + bytes((crc_extra,))).translate(_REV), 0xFFFF))

@@ -38,7 +38,7 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> Addr:
     t = text.strip()
     for pre in ("udpin:", "udpout:", "udp:", "udpin://", "udpout://", "udp://"):
         if t.startswith(pre):
-            t = t[len(pre):].lstrip("/")
+            t = t[len(pre) :].lstrip("/")
             break
     host, sep, port = t.rpartition(":")
     if not sep:
@@ -98,12 +98,29 @@ class MockAutopilot:
         link_factory: Callable[[socket.socket], Link] | None = None,
         **options: Any,
     ) -> None:
-        self._ctor = dict(gridmap=gridmap, geo=geo, flavour=flavour, instant=instant,
-                          speed_mps=speed_mps, seed=seed, sysid=sysid,
-                          peer_timeout_s=peer_timeout_s, max_datagram=max_datagram,
-                          link_factory=link_factory, **options)
-        self.autopilot = Autopilot(gridmap, geo, flavour=flavour, instant=instant,
-                                   speed_mps=speed_mps, seed=seed, sysid=sysid, **options)
+        self._ctor = dict(
+            gridmap=gridmap,
+            geo=geo,
+            flavour=flavour,
+            instant=instant,
+            speed_mps=speed_mps,
+            seed=seed,
+            sysid=sysid,
+            peer_timeout_s=peer_timeout_s,
+            max_datagram=max_datagram,
+            link_factory=link_factory,
+            **options,
+        )
+        self.autopilot = Autopilot(
+            gridmap,
+            geo,
+            flavour=flavour,
+            instant=instant,
+            speed_mps=speed_mps,
+            seed=seed,
+            sysid=sysid,
+            **options,
+        )
         self.peer_timeout_s = peer_timeout_s
         self.max_datagram = max_datagram
         self.link_factory = link_factory or Link

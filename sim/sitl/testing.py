@@ -40,10 +40,14 @@ class Harness:
         p = list(params) + [0.0] * (7 - len(params))
         self.send(self.mav.command_long_encode(1, target, cmd, 0, *p))
 
-    def setpoint(self, north: float, east: float, down: float, mask: int = 0xDF8,
-                 frame: int = 1) -> None:
-        self.send(self.mav.set_position_target_local_ned_encode(
-            0, 1, 1, frame, mask, north, east, down, 0, 0, 0, 0, 0, 0, 0, 0))
+    def setpoint(
+        self, north: float, east: float, down: float, mask: int = 0xDF8, frame: int = 1
+    ) -> None:
+        self.send(
+            self.mav.set_position_target_local_ned_encode(
+                0, 1, 1, frame, mask, north, east, down, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
 
     def advance(self, dt: float, step: float = 0.01) -> None:
         """Move the clock by ``dt``, ticking every ``step`` seconds."""
