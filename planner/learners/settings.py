@@ -38,11 +38,14 @@ N_DEC = 8
 
 TRACE_KINDS = ("accumulating", "replacing")
 
-# Default trace cut-off: a trace whose value falls below this is treated as 0 and dropped from
-# the active list. With gamma*lambda = 0.81 a trace of 1 lives 33 steps; the dropped tail changes
-# a Q update by at most cutoff/(1 - gamma*lambda) relative to the full trace mass (about 0.1 %).
-# Measured in tests/test_learners_reference.py and the bench (docs in planner/learners/traces.py).
-DEFAULT_TRACE_CUTOFF = 1e-3
+# Default trace cut-off: a trace whose value falls below this counts as 0 and leaves the active
+# list. With gamma*lambda = 0.81 a trace lives at most about 53 steps after its last visit.
+# Measured (benchmarks/bench_trace_cutoff.py): on identical transitions the relative Q error
+# against exact Sarsa(lambda) is about 0.1 x cut-off (1e-4: 8e-6), while the speed is the same
+# from 1e-2 to 1e-5 (the walk over ~50 cached traces is cheap next to the step itself), so the
+# accurate end is free: 1e-4. With it the epsilon-greedy runs of tests/test_learners_reference.py
+# take the same 10,000 actions as exact Sarsa(lambda); with 1e-3 they drift apart after a while.
+DEFAULT_TRACE_CUTOFF = 1e-4
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,12 @@ O(1) and an episode reset costs O(active), not O(|S|).
   zero early on, so those steps cost O(1).
 - **Cut-off.** A trace whose true value is below ``cutoff`` counts as zero: it is dropped when
   next met (in a sweep, a prune or a revisit). That is exactly "drop traces below the cut-off
-  after each decay", so with ``gamma*lambda = 0.81`` and the default ``1e-3`` at most about
-  33 (replacing) to 41 (accumulating) traces are alive. The dropped tail of a trace sums to at
-  most ``cutoff / (1 - gamma*lambda)`` (0.5 % of one visit's full trace mass at the default);
-  ``tests/test_learners_reference.py`` measures the effect on Q against the dense reference.
+  after each decay". With ``gamma*lambda = 0.81`` and the default ``1e-4`` (see
+  :data:`~planner.learners.settings.DEFAULT_TRACE_CUTOFF` for how it was chosen) a trace lives
+  44 (replacing) to 53 (accumulating) steps after its last visit, so about that many are alive.
+  The dropped tail of a trace sums to at most ``cutoff / (1 - gamma*lambda)``; measured on
+  identical transitions, the relative Q error against exact Sarsa(lambda) is about
+  ``0.1 * cutoff`` (``tests/test_learners_reference.py``, ``benchmarks/bench_trace_cutoff.py``).
   ``cutoff = 0`` keeps every trace until the episode ends (exact Sarsa(lambda)).
 - **Renormalise.** When ``scale`` gets tiny (long runs of zero TD error) or the list is full,
   the list is pruned and values rescaled to ``scale = 1``.
