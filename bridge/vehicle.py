@@ -28,9 +28,13 @@ newer than the arrival, waiting up to ``sense_timeout_s`` for directions that ha
 sensed blocked.
 
 Detections (NAMED_VALUE_INT "PATIENT" from component 191) are attributed to the cell the vehicle
-is in when they arrive; during a step, to the cell being entered (the mock reports a patient
-before its arrival position), except a repeat of a patient already seen at the cell being left
-while the vehicle is still nearest it.
+is in when they arrive; during a step (including its settle and sense waits), to the cell being
+entered (the mock reports a patient before its arrival position), except a patient already seen
+at the cell being left (its 2 Hz repeats while the vehicle leaves: a patient has one cell).
+
+A moving vehicle counts as arrived when inside the acceptance radius, before the cell centre;
+real vehicles (and the mock in real time) report proximity and detections at or near the
+centre, so give them ``settle_s`` (the mission's dwell) to arrive within the step.
 """
 
 from __future__ import annotations
@@ -330,11 +334,8 @@ class Vehicle:
                 self._record_detection(self.cell, pid)
             return
         frm = self._from_cell
-        if frm is not None and pid in self._dets_by_cell.get(frm, ()) and (
-            self.position_ned is None
-            or self.geo.ned_to_cell(self.position_ned[0], self.position_ned[1]) == frm
-        ):
-            return  # the 2 Hz repeat from the cell being left
+        if frm is not None and pid in self._dets_by_cell.get(frm, ()):
+            return  # a repeat for the patient of the cell being left (a patient has one cell)
         self._transit_dets.append(pid)
 
     def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
@@ -516,13 +517,24 @@ class Vehicle:
         return out
 
     def _fly(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
+        # "in transit" covers the settle and sense waits too: detections arriving then belong
+        # to the cell being entered (see _on_named_value_int)
+        self._in_transit, self._from_cell, self._transit_dets = True, from_cell, []
+        try:
+            return self._fly_inner(target, from_cell)
+        finally:
+            self._in_transit = False
+            for pid in self._transit_dets:  # only on an exception: keep the find, here
+                self._record_detection(from_cell, pid)
+            self._transit_dets = []
+
+    def _fly_inner(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
         s = self.settings
         assert self.altitude_m is not None
         n, e, d = self.geo.cell_to_ned(target[0], target[1], self.altitude_m)
         yaw = self.geo.yaw_rad
         radius2 = (s.acceptance_frac * self.geo.cell_m) ** 2
         timeout = s.arrival_timeout_s(self.geo.cell_m)
-        self._in_transit, self._from_cell, self._transit_dets = True, from_cell, []
         retries = 0
         blocked_before = self._blocked_events
         pos_before = self._pos_count
@@ -533,31 +545,28 @@ class Vehicle:
         self.setpoints_sent += 1
         deadline = t_send + timeout
         arrived = refused = False
-        try:
-            while True:
-                p = self.position_ned
-                if self._pos_count != pos_before and p is not None and \
-                        (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2:
-                    arrived = True
+        while True:
+            p = self.position_ned
+            if self._pos_count != pos_before and p is not None and \
+                    (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2:
+                arrived = True
+                break
+            if self._blocked_events != blocked_before:
+                refused = True
+                break
+            now = time.monotonic()
+            if now >= deadline:
+                if retries >= s.max_retries:
                     break
-                if self._blocked_events != blocked_before:
-                    refused = True
-                    break
-                now = time.monotonic()
-                if now >= deadline:
-                    if retries >= s.max_retries:
-                        break
-                    retries += 1
-                    self.retries += 1
-                    self.keepalive.kick()
-                    self.flavour.send_setpoint(n, e, d, yaw)
-                    self.setpoints_sent += 1
-                    deadline = now + timeout
-                    continue
-                keepalive.last_kick = now  # inside a bridge call the planner is not stalled
-                recv(deadline - now)
-        finally:
-            self._in_transit = False
+                retries += 1
+                self.retries += 1
+                self.keepalive.kick()
+                self.flavour.send_setpoint(n, e, d, yaw)
+                self.setpoints_sent += 1
+                deadline = now + timeout
+                continue
+            keepalive.last_kick = now  # inside a bridge call the planner is not stalled
+            recv(deadline - now)
         if refused:
             self.vehicle_refusals += 1
             self.sensed_blocked.add(target)

@@ -3,6 +3,7 @@
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -123,6 +124,33 @@ def test_ardupilot_global_frame_against_mock():
         o = v.goto_cell(1, 2)
         assert o.moved and o.detections == [0]
         assert m.counters.as_dict()["setpoints_accepted"] >= 2
+    finally:
+        v.close()
+        m.stop()
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_real_time_mock(flavour):
+    # the mock flies at 25 m/s between 10 m cells (0.4 s a cell) and climbs at 10 m/s
+    m = MockAutopilot(_map(), GEO, flavour=flavour, instant=False, speed_mps=25.0,
+                      climb_mps=10.0)
+    m.start_in_thread()
+    # a moving vehicle is "arrived" inside the acceptance radius, before the cell centre where
+    # the mock's detector and sensors report: settle_s (mission dwell) waits for them
+    s = BridgeSettings(speed_mps=25.0, arrival_base_s=0.5, climb_mps=10.0, px4_prestream_s=0.3,
+                       settle_s=0.3)
+    v = connect_vehicle(m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=s)
+    try:
+        v.prepare(10.0)
+        assert v.cell == (1, 0)
+        o = v.goto_cell(1, 1)
+        assert o.moved and o.retries == 0 and 0.4 < o.elapsed_s < 2.0
+        o = v.goto_cell(1, 2)
+        assert o.moved and o.detections == [0]
+        time.sleep(0.7)  # the detector repeats at 2 Hz while the vehicle stays
+        o = v.goto_cell(0, 2)  # leaving the patient: its repeats stay with (1, 2)
+        assert o.moved and o.detections == []
+        assert v.found == {0: (1, 2)}
     finally:
         v.close()
         m.stop()
