@@ -266,3 +266,28 @@ def test_option_conflicts_and_missing_truth(
     assert rc == 2 and "truth" in _one_line(err) and not (tmp_path / "nt").exists()
     rc, _, err = fly(["--mission", str(m), "--steps", "0"], capsys)
     assert rc == 2 and "--steps" in _one_line(err)
+
+
+@pytest.mark.parametrize("name", ["quake_a", "quake_dynamic", "quake_large"])
+def test_shipped_missions_fly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str
+) -> None:
+    root = Path(__file__).resolve().parents[1]
+    logs = tmp_path / name
+    rc, out, err = fly(
+        [
+            "--mission",
+            str(root / "missions" / f"{name}.yaml"),
+            "--log-dir",
+            str(logs),
+            "--steps",
+            "120",
+            "--kb",
+            str(tmp_path / "kb.npz"),
+        ],
+        capsys,
+    )
+    assert rc == 0, err
+    s = json.loads((logs / "summary.json").read_text())
+    assert s["steps"] == 120 or s["end_reason"] == "all_found"
+    assert main(["replay", str(logs), "--verify", "--no-png"]) == 0
