@@ -75,14 +75,17 @@ def fly_explorer(
     start: int | None = None,
     record_path: bool = False,
     prior: np.ndarray | None = None,
+    dynamic: bool | None = None,
 ) -> FlightResult:
     """One search flight of a fresh explorer on ``gridmap`` with run seed ``seed`` (the same
-    start and obstacle stream as ``run_search(searcher, gridmap, budget, seed)``)."""
+    start and obstacle stream as ``run_search(searcher, gridmap, budget, seed)``). The explorer
+    is told whether obstacles move (``dynamic``, default: the map's), as the searchers are."""
     m = gridmap
     s0 = start_cell(m, seed) if start is None else int(start)
     agent = make_explorer(
         m.n_states, settings, rng=spawn(seed, STREAM_SEARCHER), sr=sr, width=m.width,
-        height=m.height, explore=explore, dynamic=bool(m.dynamic), prior=prior,
+        height=m.height, explore=explore, prior=prior,
+        dynamic=bool(m.dynamic) if dynamic is None else dynamic,
     )  # fmt: skip
     wa = world_arrays(m)
     path = np.zeros(budget + 1 if record_path else 0, dtype=np.int64)

@@ -206,3 +206,31 @@ def test_paired_statistics_on_a_tiny_case() -> None:
     assert censored([-1, 5], 100).tolist() == [100.0, 5.0]
     with pytest.raises(ValueError):
         paired([1.0], [1.0, 2.0])
+
+
+def test_registered_through_make_learner() -> None:
+    from planner.learners import EXPLORERS, LEARNERS, PAPER_NAMES
+
+    assert "explorer" in EXPLORERS and "explorer" not in LEARNERS
+    assert PAPER_NAMES["explorer"][1] == "SR Sarsa(lambda)+explore"
+    x = make_learner("explorer", 400, seed=1, sr=_sr())
+    assert (x.width, x.height) == (20, 20) and x.name == "explorer"
+    m = paper_maps(1, seed=3)[0]
+    with pytest.raises(TypeError, match="own compiled loop"):
+        run_environment(m, "explorer", seed=0, n_episodes=1)
+
+
+def test_dynamic_handling_changes_nothing_on_static_maps() -> None:
+    for i, m in enumerate(paper_maps(6, seed=4)):
+        rs = run_seed(4, i)
+        a = fly_explorer(m, rs, record_path=True)  # told the map is static
+        assert a.learner.ex.xi[4] == 0
+        # told obstacles may move, forgetting them at once when stuck: the same flight
+        b = fly_explorer(m, rs, record_path=True, dynamic=True,
+                         explore=ExplorerSettings(stale_after=0))  # fmt: skip
+        assert b.learner.ex.xi[4] == 1
+        assert np.array_equal(a.path, b.path)
+    # and on a dynamic map every patient is still found
+    for i, m in enumerate(paper_maps(4, seed=4, dynamic=True)):
+        r = fly_explorer(m, run_seed(4, i))
+        assert r.found == len(m.patients)

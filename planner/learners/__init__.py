@@ -39,6 +39,12 @@ PAPER_NAMES: dict[str, tuple[str, str]] = {
     "nstep_sarsa": ("MS Sarsa", "SR MS Sarsa"),
 }
 
+# The explorer, SR Sarsa(lambda) + directed exploration (planner/learners/explorer.py,
+# docs/EXPLORER.md). Registered apart from LEARNERS: it runs its own compiled loop
+# (explorer.run_flight), not loop.run_episodes, so the LEARNERS-wide loop tests do not apply.
+EXPLORERS: tuple[str, ...] = ("explorer",)
+PAPER_NAMES["explorer"] = ("Sarsa(lambda)+explore", "SR Sarsa(lambda)+explore")
+
 
 def learner_kind(name: str) -> int:
     """The kind code of a learner name; unknown names are a :class:`UserError`."""
@@ -60,6 +66,10 @@ def make_learner(
 ) -> Learner:
     """A fresh learner. Its random stream is ``rng`` (a :mod:`sim.rng` state, copied) or
     ``seed_state(seed)``; ``sr`` is an :class:`planner.sr.SRHeuristic` (or its ``h`` table)."""
+    if name in EXPLORERS:  # an ExplorerLearner (same one-step interface, plus sense())
+        from planner.learners.explorer import make_explorer
+
+        return make_explorer(n_states, settings, seed, sr, rng, learn)  # type: ignore[return-value]
     kind = learner_kind(name)
     if rng is None:
         if seed is None:
