@@ -118,6 +118,9 @@ def search(
     all were found or -1; the latter only for depth-first, where it is the episode's end)."""
     from planner.lifelong import breadth_first, depth_first
 
+    if row.flyer == "explorer":
+        return _fly_explorer(m, row, sr, seed, env_id, strategy, size)
+
     kw = dict(
         learner=row.learner,
         settings=learner_settings(row),
@@ -138,6 +141,20 @@ def search(
     if strategy == "depth" and n_found == len(m.patients) and n_found > 0:
         all_step = int(res.metrics["steps"][0])
     return res.first_find_total, n_found, all_step
+
+
+def _fly_explorer(m: GridMap, row: Row, sr: Any, seed: int, env_id: int, strategy: str,
+                  size: Size) -> tuple[int, int, int]:  # fmt: skip
+    """A test search flown by the explorer (issue 8): one flight, the learner's start cell,
+    its own seed drawn like a classical searcher's."""
+    from planner.errors import user_error
+    from planner.explore_eval import fly_explorer
+
+    if strategy != "depth":
+        raise user_error("--rows", row.id, "the explorer flies depth-first searches only")
+    r = fly_explorer(m, derived_seed(seed, SEARCHER_STREAM, env_id), sr=sr, budget=size.budget,
+                     settings=learner_settings(row), start=test_start(m, seed, env_id))  # fmt: skip
+    return int(r.steps_to_first), int(r.found), int(r.steps_to_all)
 
 
 SEARCHER_STREAM = 4  # spawn(seed, 4, k): a classical searcher's own seed on environment k

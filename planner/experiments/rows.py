@@ -24,6 +24,10 @@ class Row:
     # Scale of the SR term: H = sr_r_max * D(s,a,s')/D(s). None: the package's R_max (2), i.e.
     # eq. (7) with V_max = R_max / (1 - gamma). The side study scales it down.
     sr_r_max: float | None = None
+    # Who flies the test searches (Tables 4-10): None = the row's learner; "explorer" = issue
+    # 8's SR Sarsa(λ) + directed exploration (planner.explore_eval.fly_explorer), pre-trained
+    # like the row's learner.
+    flyer: str | None = None
 
 
 Q0VMAX = {"q_init": 20.0}  # V_max = R_max / (1 - gamma) = 2 / 0.1
@@ -45,6 +49,14 @@ ROWS: dict[str, Row] = {
         Row("dyna_q", "Dyna-Q", "dyna_q", False),
         Row("ms_sarsa", "MS Sarsa", "nstep_sarsa", False),
         Row("q_learning", "Q-learning", "q_learning", False),
+        # Issue 8's searching learner: the paper's SR Sarsa(λ) pre-training, explorer flights.
+        Row(
+            "explorer",
+            "Explorer (SR Sarsa(λ) + directed exploration)",
+            "sarsa_lambda",
+            True,
+            flyer="explorer",
+        ),
         # Trace ablation (Figure 7).
         Row(
             "sr_sarsa_lambda_acc",

@@ -88,7 +88,7 @@ def run_searcher(params: dict[str, Any], seed: int, size: Size) -> RunData:
 class ClassicalStudy(Study):
     name = "classical"
     title = "Table 10: learners against classical searchers (static and dynamic)"
-    default_rows = ("sr_sarsa_lambda",)
+    default_rows = ("sr_sarsa_lambda", "explorer")  # explorer: issue 8's row
 
     def configs(self, size: Size, protocol: str, rows: tuple[str, ...]) -> list[Config]:
         tv = (size.t_values[0], size.t_values[-1])
