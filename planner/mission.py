@@ -184,6 +184,8 @@ class Mission:
     safety: Safety = field(default_factory=Safety)
     description: str = ""
     text: str = field(default="", repr=False, compare=False)  # the file as read
+    # truth_map() result; init=False so replace() starts a fresh cache for changed sections
+    _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     # -- accessors -----------------------------------------------------------------------------
 
@@ -212,12 +214,9 @@ class Mission:
             raise user_error(
                 self.source, "truth", "this mission has no truth section (needed by the mock)"
             )
-        cached = _TRUTH_CACHE.get(id(self))
-        if cached is not None and cached[0] is self:
-            return cached[1]
-        m = _build_truth(self)
-        _TRUTH_CACHE[id(self)] = (self, m)
-        return m
+        if "truth" not in self._cache:
+            self._cache["truth"] = _build_truth(self)
+        return self._cache["truth"]
 
     def known_obstacles(self) -> np.ndarray:
         """``uint8[W*H]``: 1 where an obstacle is known before the flight."""
@@ -255,10 +254,8 @@ class Mission:
         """Plain, JSON-safe form of every resolved value (for ``settings.json``)."""
         d = dataclasses.asdict(self)
         d.pop("text", None)
+        d.pop("_cache", None)
         return _jsonable(d)
-
-
-_TRUTH_CACHE: dict[int, tuple[Mission, Any]] = {}
 
 
 def _jsonable(v: Any) -> Any:

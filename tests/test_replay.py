@@ -200,3 +200,17 @@ def test_replay_errors(
     assert main(argv) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and fragment in err[0], err
+
+
+def test_killed_flight_log(
+    flight: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # as after kill -9: no summary, the last line torn mid-write
+    log = _copy(flight, tmp_path)
+    (log / "summary.json").unlink()
+    lines = (log / "decisions.jsonl").read_text().splitlines()[:101]
+    (log / "decisions.jsonl").write_text("\n".join(lines) + "\n" + lines[-1][:25])
+    assert main(["replay", str(log), "--verify", "--no-png"]) == 0
+    out = capsys.readouterr().out
+    assert "steps            100 " in out and "interrupted" in out
+    assert "identical: all 100 recorded decisions" in out and "log ends before" in out
