@@ -98,7 +98,7 @@ def pretrain(dist: EnvDistribution, row: Row, seed: int, size: Size, protocol: s
     n = max(t_values) if t_values else 0
     if n == 0:
         empty = np.zeros((0, size.n_episodes))
-        return {"env_return": empty, "shaped_return": empty}, snaps
+        return {"env_return": empty, "shaped_return": empty, "best_return": np.zeros(0)}, snaps
     kb = KnowledgeBase(dist.width, dist.height)
 
     def snapshot(i: int, _n: int, _res: Any) -> None:

@@ -42,7 +42,8 @@ SEARCH_COLUMNS = (
     "found_fraction",
     "all_found_step",
 )
-PRETRAIN_COLUMNS = ("config", "row", "seed", "env", "mean_env_return", "mean_shaped_return")
+PRETRAIN_COLUMNS = ("config", "row", "seed", "env", "mean_env_return", "mean_shaped_return",
+                    "best_env_return")  # fmt: skip
 
 
 def transfer_config(
@@ -93,6 +94,8 @@ def run_transfer(params: dict[str, Any], seed: int, size: Size, protocol: str) -
         "n_patients": n_pat,
         "pre_env_return": pre["env_return"].mean(axis=1),
         "pre_shaped_return": pre["shaped_return"].mean(axis=1),
+        # the best episode's return: 0 means that environment added an empty trajectory to D*
+        "pre_best_return": pre["best_return"],
     }
 
 
@@ -153,10 +156,15 @@ def write_transfer_csvs(res: Results, configs: list[Config]) -> None:
     def pre_rows():
         for c in configs:
             for seed, r in zip(res.seeds, res.data[c.id], strict=True):
-                for k, (e, s) in enumerate(
-                    zip(r["pre_env_return"], r["pre_shaped_return"], strict=True)
+                for k, (e, s, b) in enumerate(
+                    zip(
+                        r["pre_env_return"],
+                        r["pre_shaped_return"],
+                        r["pre_best_return"],
+                        strict=True,
+                    )
                 ):
-                    yield (c.id, c.params["row"], seed, k, e, s)
+                    yield (c.id, c.params["row"], seed, k, e, s, b)
 
     write_csv(res.out / "searches.csv", SEARCH_COLUMNS, search_rows())
     write_csv(res.out / "pretraining.csv", PRETRAIN_COLUMNS, pre_rows())
@@ -208,6 +216,21 @@ def _paper_at(values: tuple[float, ...], tv: list[int]) -> list[float | None]:
     from planner.experiments.paper_values import T_VALUES
 
     return [values[T_VALUES.index(t)] if t in T_VALUES else None for t in tv]
+
+
+def dstar_table(res: Results, configs: list[Config]) -> str:
+    """How D* grew: of the first T pre-training environments, how many had a best episode that
+    found someone (the others add an empty trajectory, so the SR table stops changing)."""
+    tv = configs[0].params["t_values"]
+    lines = []
+    for c in configs:
+        runs = res.data[c.id]
+        line = [f"{ROWS[c.params['row']].label} [{c.id}]"]
+        for t in tv:
+            line.append(mean_ci([float((r["pre_best_return"][:t] > 0).sum()) for r in runs]).fmt(1))
+        lines.append(line)
+    return md_table(["pre-training environments with a find in D*"] + [f"T = {t}" for t in tv],
+                    lines)  # fmt: skip
 
 
 def transfer_summary(res: Results, configs: list[Config]) -> dict[str, Any]:

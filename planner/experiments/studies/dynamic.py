@@ -28,6 +28,7 @@ from planner.experiments.studies.strategy import search_header
 from planner.experiments.study import Config, Results, RunData, Study
 from planner.experiments.transfer_study import (
     case_table,
+    dstar_table,
     run_transfer,
     transfer_config,
     transfer_figure,
@@ -112,6 +113,7 @@ class DynamicStudy(Study):
                 lambda g, rid: ids[rid],
                 key=key,
             )
+        md.append("\n## What D* holds\n\n" + dstar_table(res, tcfg))
         md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
         (res.out / "report.md").write_text("".join(md))
         return {

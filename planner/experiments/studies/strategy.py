@@ -16,6 +16,7 @@ from planner.experiments.sizes import Size
 from planner.experiments.study import Config, Results, RunData, Study
 from planner.experiments.transfer_study import (
     case_table,
+    dstar_table,
     pretrain_figure,
     run_transfer,
     transfer_config,
@@ -62,6 +63,7 @@ class StrategyStudy(Study):
         figs = [transfer_figure(res, items, "strategy.png", "Tables 4-5")]
         if max(res.configs[0].params["t_values"]) > 0:
             figs.append(pretrain_figure(res, res.configs, "strategy_pretraining.png"))
+        md.append("\n## What D* holds\n\n" + dstar_table(res, res.configs))
         md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
         (res.out / "report.md").write_text("".join(md))
         return {"cases": transfer_summary(res, res.configs), "figures": figs}
