@@ -242,3 +242,28 @@ def test_torn_last_line_is_skipped(tmp_path: Path) -> None:
     p = tmp_path / "d.jsonl"
     p.write_text('{"type":"header","format":"quake-planner decision log","version":1}\n{"type":"st')
     assert len(list(read_decision_log(p))) == 1
+
+
+@pytest.mark.parametrize("name", ["q_learning", "dyna_q", "nstep_sarsa"])
+def test_other_learners_fly_and_verify(gm, tmp_path: Path, name: str) -> None:
+    cfg = _cfg(gm, learner=name, step_budget=300, protocol="paper")
+    st, _ = _fly(gm, cfg, tmp_path)
+    assert st.step == 300
+    assert verify(load_flight(tmp_path)).identical
+
+
+def test_sr_from_a_flight_trajectory(gm, tmp_path: Path) -> None:
+    from planner.knowledge import KnowledgeBase, Trajectory
+    from planner.sr import SRHeuristic
+
+    st, _ = _fly(gm, _cfg(gm, step_budget=20000))
+    r, s, a, s2 = st.best_trajectory()
+    kb = KnowledgeBase(gm.width, gm.height)
+    kb.add(Trajectory(states=s, actions=a, next_states=s2, env_return=r, source="flight"))
+    sr = SRHeuristic.from_knowledge(kb, gm.width, gm.height)
+    cfg = _cfg(gm, step_budget=20000)
+    v = FakeVehicle(gm)
+    shaped = FlightState(cfg, make_flight_learner(cfg, sr))
+    shaped.begin(shaped.state_of(*v.sense().cell))
+    run_steps(shaped, v)
+    assert shaped.summary()["shaped_return"] > shaped.summary()["env_return"]
