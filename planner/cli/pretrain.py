@@ -99,10 +99,12 @@ def run(args: argparse.Namespace) -> int:
         bar = tqdm(total=args.envs, unit="env", desc="pretrain", file=sys.stderr)
     t0 = time.perf_counter()
     steps = [0]
+    loop_s = [0.0]
     returns: list[float] = []
 
     def progress(i: int, n: int, res: Any) -> None:
         steps[0] += res.total_steps
+        loop_s[0] += res.elapsed_s
         returns.append(float(res.metrics["env_return"].mean()))
         kb.save(out)  # after every environment: an interrupted run keeps what it did
         if bar is not None:
@@ -126,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
         f"pretrained {len(r)} environments (ids {first}..{first + len(r) - 1}, seed {args.seed})"
         f" with {'SR ' if not args.no_sr else ''}{args.learner}, {args.protocol} protocol, "
         f"{args.width}x{args.height}, {args.obstacles} obstacles, {args.patients} patients\n"
-        f"  {steps[0]:,} env-steps in {elapsed:.1f} s ({steps[0] / max(elapsed, 1e-9):,.0f}/s)\n"
+        f"  {steps[0]:,} env-steps in {elapsed:.1f} s; the compiled loop ran "
+        f"{steps[0] / max(loop_s[0], 1e-9):,.0f} env-steps/s (the rest: maps, SR tables, files)\n"
         f"  mean environment return per episode: first {k} envs {r[:k].mean():.2f}, "
         f"last {k} envs {r[-k:].mean():.2f}, all {r.mean():.2f}\n"
         f"  knowledge base {out}: {len(kb)} trajectories ({len(kb) - n_before} new), "

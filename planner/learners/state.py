@@ -79,13 +79,13 @@ def new_state(
     else:
         tr_sa, tr_e, tr_pos = np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int32)
     if kind == DYNA_Q:
-        m_s2 = np.full(n_sa, -1, dtype=np.int64)
+        m_s2 = np.full(n_sa, -1, dtype=np.int32)  # int32: 4M pairs at 1000x1000
         m_r = np.zeros(n_sa, dtype=np.float64)
         m_term = np.zeros(n_sa, dtype=np.uint8)
-        m_seen = np.zeros(n_sa, dtype=np.int64)
+        m_seen = np.zeros(n_sa, dtype=np.int32)
     else:
-        m_s2, m_r = np.zeros(0, np.int64), np.zeros(0)
-        m_term, m_seen = np.zeros(0, np.uint8), np.zeros(0, np.int64)
+        m_s2, m_r = np.zeros(0, np.int32), np.zeros(0)
+        m_term, m_seen = np.zeros(0, np.uint8), np.zeros(0, np.int32)
     nb = settings.n + 1 if kind == NSTEP_SARSA else 0
     return LearnerState(
         q=np.full(n_sa, settings.q_init, dtype=np.float64),
