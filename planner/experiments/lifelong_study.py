@@ -166,15 +166,18 @@ def summarise(res: Results, configs: list[Config]) -> dict[str, Any]:
 
 
 def learner_table(res: Results, configs: list[Config], paper: Callable[[str], str]) -> str:
-    """One line per learner: env return, shaped return, first env, last quarter, paper."""
+    """One line per learner: env return, its paired difference from the first row (same maps,
+    same seeds), shaped return, first env, last quarter, SR income, paper."""
     lines = []
-    for c in configs:
+    base = per_seed(res.data[configs[0].id], "env_return")
+    for i, c in enumerate(configs):
         runs = res.data[c.id]
         tail = max(1, runs[0]["env_return"].shape[0] // 4)
         lines.append(
             (
                 ROWS[c.params["row"]].label,
                 mean_ci(per_seed(runs, "env_return")).fmt(),
+                "—" if i == 0 else mean_ci(per_seed(runs, "env_return") - base).fmt(),
                 mean_ci(per_seed(runs, "shaped_return")).fmt(),
                 mean_ci([float(r["env_return"][0].mean()) for r in runs]).fmt(),
                 mean_ci([float(r["env_return"][-tail:].mean()) for r in runs]).fmt(),
@@ -186,6 +189,7 @@ def learner_table(res: Results, configs: list[Config], paper: Callable[[str], st
         [
             "learner",
             "env return / episode (ours)",
+            f"Δ vs {ROWS[configs[0].params['row']].label} (paired)",
             "shaped return (ours)",
             "env return, 1st env",
             "env return, last quarter of envs",
