@@ -90,8 +90,8 @@ XI_W, XI_H, XI_T, XI_EXPLORE, XI_DYNAMIC, XI_STALE, XI_FRESH, XI_FALLBACKS = ran
 XI_STALE_FIRST = 8
 N_XI = 9
 # xp: float slots
-XP_KAPPA, XP_GX, XP_EPS, XP_MASS = range(4)
-N_XP = 4
+XP_KAPPA, XP_GX, XP_EPS, XP_MASS, XP_LOCAL = range(5)
+N_XP = 5
 
 ExplorerState = namedtuple(
     "ExplorerState",
@@ -139,6 +139,7 @@ class ExplorerSettings:
     stale_after: int = 50
     stale_first: bool = False
     mass: float = 0.0
+    local: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.kappa >= 0:
@@ -283,14 +284,28 @@ def _best_target(ex, src: int) -> float:
     best = 0.0
     total = 0.0
     mass = ex.xp[XP_MASS]
+    local = ex.xp[XP_LOCAL]
+    bound = 1.0 + 8.0 * local  # the largest score a target can have (g <= 1)
     while head < tail:
         c = queue[head]
         head += 1
         d = dist[c]
-        if mass == 0.0 and gp[d] <= best:
+        if mass == 0.0 and gp[d] * bound <= best:
             break
         if ex.visits[c] == 0 and ex.ever_blocked[c] == 0:
-            v = ex.prior[c] * gp[d]
+            sc = ex.prior[c]
+            if local > 0.0:
+                # the unvisited prior mass around c too: prefer targets in unsearched patches
+                cx, cy = c % w, c // w
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        x2, y2 = cx + dx, cy + dy
+                        if (dx == 0 and dy == 0) or x2 < 0 or x2 >= w or y2 < 0 or y2 >= h:
+                            continue
+                        c2 = y2 * w + x2
+                        if ex.visits[c2] == 0 and ex.ever_blocked[c2] == 0:
+                            sc += local * ex.prior[c2]
+            v = sc * gp[d]
             total += v
             if v > best:
                 best = v
@@ -615,6 +630,7 @@ def new_explorer_state(
     xp = np.zeros(N_XP, dtype=np.float64)
     xp[XP_KAPPA], xp[XP_GX], xp[XP_EPS] = xs.kappa, xs.gamma_x, xs.epsilon
     xp[XP_MASS] = xs.mass
+    xp[XP_LOCAL] = xs.local
     prior = np.asarray(prior, dtype=np.float64)
     if prior.shape != (n,):
         raise ValueError(f"prior has shape {prior.shape}, expected ({n},)")
