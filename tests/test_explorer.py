@@ -234,3 +234,20 @@ def test_dynamic_handling_changes_nothing_on_static_maps() -> None:
     for i, m in enumerate(paper_maps(4, seed=4, dynamic=True)):
         r = fly_explorer(m, run_seed(4, i))
         assert r.found == len(m.patients)
+
+
+def test_known_map_before_the_flight_is_respected() -> None:
+    m = parse_map(SMALL)
+    x = make_explorer(m.n_states, seed=0, width=6, height=5)
+    x.know_blocked(np.flatnonzero(m.obstacles))
+    s = int(m.starts[0])
+    a = x.start(s)  # no senses at all: the known map alone keeps it off the obstacles
+    wa = world_arrays(m)
+    for _ in range(60):
+        s2, r, ev = env_step(s, a, 6, 5, wa["obst"], wa["patient_of"], wa["found"], MISSION)
+        assert s2 != s  # never a bump
+        a = x.observe(r, s2, bool(ev & 4))
+        s = int(s2)
+        if ev & 4:
+            break
+    assert wa["found"].all()

@@ -712,6 +712,16 @@ class ExplorerLearner:
             raise ValueError("neighbours_blocked needs 4 values (UP DOWN LEFT RIGHT)")
         ex_sense(self.ex, int(s), nb)
 
+    def know_blocked(self, cells: Any) -> None:
+        """Cells known to be blocked before the flight (a mission's known map): never targets,
+        planned around (forgotten only as a last resort, like sensed obstacles)."""
+        c = np.asarray(cells, dtype=np.int64).reshape(-1)
+        if c.size and (c.min() < 0 or c.max() >= self.n_states):
+            raise ValueError("a known-blocked cell is off the grid")
+        self.ex.known[c] = 1
+        self.ex.ever_blocked[c] = 1
+        self.ex.last_seen[c] = self.ex.xi[XI_T]
+
     def start(self, s: int) -> int:
         """A new flight (or segment) at ``s``: traces reset; the first action."""
         self._check_state(s)
