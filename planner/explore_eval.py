@@ -136,22 +136,50 @@ def pretrain(
                            env_offset=PRETRAIN_OFFSET, keep_learners=False,
                            progress=progress)  # fmt: skip
         return res.kb
+    return lifelong_explorer(dist, n_envs, seed, env_offset=PRETRAIN_OFFSET, explore=explore,
+                             budget=budget, progress=progress)  # fmt: skip
+
+
+def lifelong_explorer(
+    distribution: Any,
+    n_envs: int,
+    seed: int = 0,
+    env_offset: int = 0,
+    kb: Any = None,
+    explore: ExplorerSettings | None = None,
+    settings: LearnerSettings | None = None,
+    budget: int = 10_000,
+    progress: Callable[[int, int, Any], None] | None = None,
+) -> Any:
+    """The lifelong protocol with the explorer (``run_lifelong``'s shape): environments
+    ``env_offset .. env_offset + n_envs - 1`` (``distribution.sample_seeded(seed, k)``, or
+    ``distribution[k]`` for a sequence of maps), each one search flight (run seed
+    ``run_seed(seed, k)``, budget ``budget``) with the SR table and prior of the knowledge base
+    as it stands; then the flight's :func:`~planner.learners.explorer.search_trajectory` joins
+    it. ``kb`` is grown in place (a new one if None) and returned; ``progress(i, n_envs,
+    FlightResult)`` is called after each environment, once its trajectory has joined."""
     from planner.knowledge import KnowledgeBase, Trajectory
     from planner.learners.explorer import search_trajectory
     from sim.generator import map_hash
 
-    kb = KnowledgeBase(dist.width, dist.height)
+    maps = distribution if isinstance(distribution, Sequence) else None
+    width = maps[0].width if maps is not None else distribution.width
+    height = maps[0].height if maps is not None else distribution.height
+    if kb is None:
+        kb = KnowledgeBase(width, height)
+    kb.check_grid(width, height)
     for i in range(n_envs):
-        k = PRETRAIN_OFFSET + i
-        m = dist.sample_seeded(seed, k)
+        k = env_offset + i
+        m = maps[k] if maps is not None else distribution.sample_seeded(seed, k)
         rs = run_seed(seed, k)
         sr = sr_of(kb, m.width, m.height)
-        r = fly_explorer(m, rs, sr=sr, budget=budget, explore=explore, record_path=True)
-        st, ac, nx = search_trajectory(r.learner.known_map, r.start, r.found_order or [],
-                                       m.width, m.height)  # fmt: skip
-        kb.add(Trajectory(st, ac, nx, env_return=2.0 * len(r.found_order or []),
-                          source="pretrain", env_id=k, seed=rs, map_hash=map_hash(m),
-                          learner="explorer", protocol="paper", episode=0))  # fmt: skip
+        r = fly_explorer(m, rs, sr=sr, budget=budget, explore=explore, settings=settings,
+                         record_path=True)  # fmt: skip
+        found = r.found_order or []
+        st, ac, nx = search_trajectory(r.learner.known_map, r.start, found, m.width, m.height)
+        kb.add(Trajectory(st, ac, nx, env_return=2.0 * len(found), source="pretrain", env_id=k,
+                          seed=rs, map_hash=map_hash(m), learner="explorer", protocol="paper",
+                          episode=0))  # fmt: skip
         if progress is not None:
             progress(i, n_envs, r)
     return kb

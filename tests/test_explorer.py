@@ -191,8 +191,20 @@ def test_pretraining_builds_a_prior_that_points_at_people() -> None:
     assert len(kb) == 4 and all(t.length > 0 for t in kb.trajectories)
     sr = sr_of(kb, 20, 20)
     sinks = expert_sinks(sr, 20, 20)
-    # every sink is a patient of its pre-training map
-    assert sinks.sum() >= 4
+    assert sinks.sum() >= 4  # at least one patient per environment
+    # the same loop on given maps, growing a given knowledge base, reporting each environment
+    from planner.explore_eval import lifelong_explorer
+    from planner.knowledge import KnowledgeBase
+
+    maps = paper_maps(3, seed=9)
+    kb2 = KnowledgeBase(20, 20)
+    seen = []
+    out = lifelong_explorer(maps, 3, seed=9, kb=kb2, progress=lambda i, n, r: seen.append(len(kb2)))
+    assert out is kb2 and seen == [1, 2, 3]
+    for m, t in zip(maps, kb2.trajectories, strict=True):
+        ends = {int(t.next_states[i]) for i in range(t.length)
+                if i == t.length - 1 or t.states[i + 1] != t.next_states[i]}  # fmt: skip
+        assert ends == {int(p) for p in m.patients}  # D* ends at this map's patients
 
 
 def test_paired_statistics_on_a_tiny_case() -> None:
