@@ -214,3 +214,16 @@ def test_killed_flight_log(
     out = capsys.readouterr().out
     assert "steps            100 " in out and "interrupted" in out
     assert "identical: all 100 recorded decisions" in out and "log ends before" in out
+
+
+def test_verify_final_q(flight: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import numpy as np
+
+    assert main(["replay", str(flight), "--verify", "--no-png"]) == 0
+    assert "final Q-table identical" in capsys.readouterr().out
+    log = _copy(flight, tmp_path)
+    q = np.load(log / "q_final.npy")
+    q[3, 1] += 1e-12
+    np.save(log / "q_final.npy", q)
+    assert main(["replay", str(log), "--verify", "--no-png"]) == 1
+    assert "final Q-table differs" in capsys.readouterr().out

@@ -37,6 +37,7 @@ SETTINGS = "settings.json"
 SUMMARY = "summary.json"
 MISSION_COPY = "mission.yaml"
 KB_BEFORE = "kb_before.npz"
+Q_FINAL = "q_final.npy"  # the learner's Q-table at the end (replay --verify compares it)
 
 
 @dataclass
@@ -399,6 +400,9 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
             log.write({"type": "summary", **summary})
         log.close()
     summary["setup_s"] = time.monotonic() - t_start - summary.get("time_s", 0.0)
+    import numpy as np
+
+    np.save(log_dir / Q_FINAL, state.learner.q)
     summary["kb"] = _join_kb(state, cfg, kb_path, kb, kb_before, mission)
     _write_json(log_dir / SUMMARY, summary)
     out.write(format_summary(summary) + "\n")

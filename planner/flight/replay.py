@@ -26,7 +26,7 @@ from typing import IO, Any
 
 from planner.errors import user_error
 from planner.flight.decision_log import read_decision_log
-from planner.flight.loop import DECISIONS, KB_BEFORE, SETTINGS, SUMMARY, TLOG
+from planner.flight.loop import DECISIONS, KB_BEFORE, Q_FINAL, SETTINGS, SUMMARY, TLOG
 from planner.flight.state import FlightConfig, FlightState, Outcome, make_flight_learner
 
 ACTIONS = ("up", "down", "left", "right")
@@ -397,6 +397,8 @@ class VerifyResult:
     def message(self) -> str:
         if self.identical:
             return f"identical: all {self.steps_checked} recorded decisions reproduced{self.note}"
+        if self.first_difference is None:
+            return f"differs{self.note}"
         return (
             f"differs at step {self.first_difference}: recorded {_fmt_dec(self.recorded)}, "
             f"re-run {_fmt_dec(self.replayed)}{self.note}"
@@ -454,6 +456,20 @@ def verify(fl: FlightLog) -> VerifyResult:
     note = ""
     if not state.done:
         note = " (the log ends before the flight did: interrupted or killed)"
+    elif (fl.path / Q_FINAL).exists():
+        import numpy as np
+
+        q = np.load(fl.path / Q_FINAL)
+        if q.shape != state.learner.q.shape or not np.array_equal(q, state.learner.q):
+            return VerifyResult(
+                False,
+                len(fl.steps),
+                None,
+                note=(
+                    "; every decision matched but the final Q-table differs from the recorded one"
+                ),
+            )
+        note = "; final Q-table identical bit for bit"
     return VerifyResult(True, len(fl.steps), note=note)
 
 
