@@ -61,13 +61,14 @@ def test_sarsa_lambda_update_hand_worked(traces: str, q_left: float) -> None:
     learner = make_learner("sarsa_lambda", 2, s, seed=0)
     learner.q[0, LEFT] = 0.5
     learner.q[0, RIGHT] = 0.46
+    learner.q[1, :] = 7.0  # the patient's cell: a terminal transition must not bootstrap on it
     actions = [learner.start(0)]
     actions += [learner.observe(0.0, 0, False) for _ in range(3)]
     actions.append(learner.observe(2.0, 1, True))
     assert actions == [LEFT, LEFT, LEFT, RIGHT, -1]
     assert learner.q[0, RIGHT] == pytest.approx(1.23, abs=1e-12)
     assert learner.q[0, LEFT] == pytest.approx(q_left, abs=1e-12)
-    assert learner.q[0, UP] == 0.0 and learner.q[1].sum() == 0.0
+    assert learner.q[0, UP] == 0.0 and np.all(learner.q[1] == 7.0)
 
 
 def test_sarsa_lambda_traces_reset_at_start() -> None:
@@ -106,6 +107,7 @@ def test_nstep_sarsa_update_hand_worked() -> None:
     s = LearnerSettings(alpha=1.0, gamma=0.5, epsilon=0.0, n=2)
     learner = make_learner("nstep_sarsa", 4, s, seed=0)
     learner.q[:3, RIGHT] = [0.01, 0.02, 0.4]  # greedy RIGHT everywhere
+    learner.q[3, :] = 50.0  # terminal: never bootstrapped from
     assert learner.start(0) == RIGHT
     learner.observe(1.0, 1, False)  # buffer: (0,R,1)
     assert learner.q[0, RIGHT] == 0.01  # not updated yet
@@ -135,6 +137,7 @@ def test_dyna_q_planning_replays_the_model() -> None:
     s = LearnerSettings(alpha=0.5, epsilon=0.0, planning_steps=3)
     learner = make_learner("dyna_q", 2, s, seed=0)
     learner.q[0, RIGHT] = 1e-9
+    learner.q[1, :] = 3.0  # terminal: never bootstrapped from, in planning either
     learner.start(0)
     learner.observe(2.0, 1, True)
     assert learner.q[0, RIGHT] == pytest.approx(2.0 * (1.0 - 0.5**4), abs=1e-8)
