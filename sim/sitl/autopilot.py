@@ -106,6 +106,7 @@ DATA_STREAMS = {
 SENSORS_4 = ((0, 0, 0, 1), (1, 2, 1, 0), (2, 4, 0, -1), (3, 6, -1, 0))
 OBSTACLE_SECTOR = {0: 0, 1: 18, 2: 36, 3: 54}  # sensor id -> 5-degree sector of OBSTACLE_DISTANCE
 MAV_FRAME_BODY_FRD = 12
+MAX_ALT_M = 10_000.0  # targets above are clamped (keeps every altitude field in range)
 
 
 @dataclass
@@ -125,6 +126,7 @@ class Counters:
     rx_frames: int = 0
     rx_bad_crc: int = 0
     rx_ignored: int = 0  # not for us or not handled
+    rx_errors: int = 0  # handler or tick failures on odd values (a bug: tests expect 0)
     tx_frames: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -164,6 +166,7 @@ class Autopilot:
         self.counters = Counters()
         self.rx_counts = Counts()
         self.outbox: list[tuple[bytes, Any]] = []
+        self.last_error = ""  # the last handler failure (rx_errors), for debugging
         self.ap = Encoder(sysid, COMP_AUTOPILOT)
         self.det = Encoder(sysid, COMP_DETECTOR)
         self.params: dict[str, list[Any]] = {
@@ -647,7 +650,11 @@ class Autopilot:
             except Exception:  # malformed payload of a known type: drop it
                 self.counters.rx_ignored += 1
                 continue
-            h(msg, fr, src, now)
+            try:
+                h(msg, fr, src, now)
+            except Exception as exc:  # never let one odd message stop the vehicle; count it
+                self.counters.rx_errors += 1
+                self.last_error = f"{fr.msgid}: {exc!r}"
 
     def _for_me(self, msg: Any, comp_ok: tuple[int, ...] = (0, COMP_AUTOPILOT)) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -702,10 +709,13 @@ class Autopilot:
             res = self._set_interval(p[0], p[1], now)
         elif cmd == CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            iv = self._iv.get(mid)
-            res = RES_ACCEPTED
-            us = 0 if iv is None else (-1 if iv <= 0 else int(iv * 1e6))
-            after = [self.ap.msg("MESSAGE_INTERVAL", max(mid, 0), us)]
+            if 0 <= mid <= 0xFFFF:
+                iv = self._iv.get(mid)  # interval_us: 0 = not available, -1 = off
+                us = 0 if iv is None else (-1 if iv <= 0 else min(int(iv * 1e6), 2**31 - 1))
+                res = RES_ACCEPTED
+                after = [self.ap.msg("MESSAGE_INTERVAL", mid, us)]
+            else:
+                res = RES_DENIED
         elif cmd == CMD_DO_CHANGE_SPEED:
             if math.isfinite(p[1]) and p[1] > 0:
                 self.speed_mps = float(p[1])
@@ -831,7 +841,7 @@ class Autopilot:
         return RES_ACCEPTED
 
     def _begin_climb(self, alt: float, now: float) -> None:
-        self.target_alt = max(0.0, float(alt))
+        self.target_alt = min(max(0.0, float(alt)), MAX_ALT_M)
         if self.target_alt > self.alt and self.landed == LANDED_ON_GROUND:
             self.landed = LANDED_TAKEOFF
 
@@ -846,7 +856,7 @@ class Autopilot:
         rtl_alt = self.params.get("RTL_RETURN_ALT", self.params.get("RTL_ALT", [1500.0]))[0]
         if "RTL_ALT" in self.params:
             rtl_alt /= 100.0  # ArduPilot: centimetres
-        self.target_alt = max(self.alt, rtl_alt)
+        self.target_alt = min(max(self.alt, rtl_alt), MAX_ALT_M)
         self._leg = None
         self._free = (self.home[0], self.home[1])
 
@@ -952,11 +962,13 @@ class Autopilot:
         if name not in self.params:
             return  # both autopilots stay silent for unknown names
         entry = self.params[name]
-        entry[0] = self.flavour.decode_param(msg.param_value, entry[1])
-        if name == "MPC_XY_CRUISE":
-            self.speed_mps = entry[0]
-        elif name == "WPNAV_SPEED":
-            self.speed_mps = entry[0] / 100.0
+        value = self.flavour.decode_param(msg.param_value, entry[1])
+        if not math.isfinite(value):
+            return  # a NaN parameter would silently disable checks (loss timeout, speed)
+        entry[0] = value
+        speed = {"MPC_XY_CRUISE": 1.0, "WPNAV_SPEED": 0.01}.get(name)
+        if speed is not None and math.isfinite(entry[0]) and entry[0] > 0:
+            self.speed_mps = entry[0] * speed
         self.outbox.append((self._param_value(name), None))
 
     def _on_request_data_stream(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
@@ -1115,8 +1127,15 @@ class Autopilot:
 
     def _apply_target(self, n: float, e: float, alt: float | None, now: float) -> None:
         c = self.counters
+        if not (math.isfinite(n) and math.isfinite(e)) or (
+            alt is not None and not math.isfinite(alt)
+        ):
+            c.setpoints_ignored += 1  # NaN or infinite coordinates: no target at all
+            return
+        if abs(n) > 1e7 or abs(e) > 1e7:  # farther than any grid: off it, without overflow
+            n, e = math.copysign(1e7, n), math.copysign(1e7, e)
         if alt is not None:
-            alt = max(0.0, alt)
+            alt = min(max(0.0, alt), MAX_ALT_M)
             if alt != self.target_alt:
                 if alt > self.alt:
                     self._begin_climb(alt, now)

@@ -201,7 +201,11 @@ class MockAutopilot:
                     peers[addr] = now
                     ap.receive(data, addr, now)
             if now >= deadline:
-                ap.tick(now)
+                try:
+                    ap.tick(now)
+                except Exception as exc:  # a bug, but the vehicle must keep flying; counted
+                    ap.counters.rx_errors += 1
+                    ap.last_error = f"tick: {exc!r}"
             if ap.outbox:
                 self._flush(now)
             deadline = ap.next_deadline()
