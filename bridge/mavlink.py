@@ -144,6 +144,7 @@ class Link:
         self.bad_packets = 0
         self.last_rx = 0.0  # monotonic time of the last good packet (link-loss watch)
         self.last_vehicle_heartbeat = 0.0
+        self.batch_time = 0.0  # monotonic receive time of the messages being dispatched
         self.vehicle_sysid: int | None = None
         self.vehicle_heartbeat: Any = None
         self._send_lock = threading.Lock()
@@ -258,6 +259,9 @@ class Link:
             return out
         good: list[Any] = []
         now = time.monotonic()
+        # one receive time for everything read together: a vehicle's arrival bundle (senses,
+        # then position, in one datagram) must not look older than its own position
+        self.batch_time = now
         for m in out:
             if m.get_type() == "BAD_DATA":
                 self.bad_packets += 1

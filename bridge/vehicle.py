@@ -21,9 +21,9 @@ heartbeat, and PX4's setpoint stream).
    nearest its start cell as a bump (``reason="no_progress"``); anywhere else is an error.
 
 Senses for the new cell (``neighbours_blocked`` in action order, ``detections``) are those that
-arrived after the setpoint (the mock sends them just before its arrival position). With
-``settle_s > 0`` (real vehicles) the bridge waits that long after arrival and then wants readings
-newer than the arrival, waiting up to ``sense_timeout_s`` for directions that have a sensor.
+arrived after the setpoint (the instant mock sends them just before its arrival position, in the
+same datagram); directions that have a sensor but no fresh reading are waited for, up to
+``sense_timeout_s``.
 ``neighbours_blocked[a]`` is True when the neighbour is off the grid, in the known map, or
 sensed blocked.
 
@@ -32,9 +32,10 @@ is in when they arrive; during a step (including its settle and sense waits), to
 entered (the mock reports a patient before its arrival position), except a patient already seen
 at the cell being left (its 2 Hz repeats while the vehicle leaves: a patient has one cell).
 
-A moving vehicle counts as arrived when inside the acceptance radius, before the cell centre;
-real vehicles (and the mock in real time) report proximity and detections at or near the
-centre, so give them ``settle_s`` (the mission's dwell) to arrive within the step.
+A moving vehicle (finite ``speed_mps``) counts as arrived inside the acceptance radius, short
+of the cell centre, while it (and the mock in real time) reports the new cell's senses at the
+centre: the step then waits, at most ``approach_s``, for a position within ``centre_frac`` of a
+cell from the centre and takes the senses from then on. ``settle_s`` adds a dwell.
 """
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ class BridgeSettings:
     px4_prestream_s: float = 1.2  # PX4 wants > 1 s of stream before it enables OFFBOARD
     watchdog_s: float | None = 3.0  # pause the stream when the planner is silent this long
     climb_mps: float = 2.0
-    settle_s: float = 0.0  # real vehicles: dwell after arrival before reading the senses
+    settle_s: float = 0.0  # dwell after arrival (camera), senses keep coming in meanwhile
+    centre_frac: float = 0.1  # moving vehicles: "at the centre" radius, fraction of a cell
     sense_timeout_s: float = 0.5
     position_timeout_s: float = 5.0  # wait for the first position report
     detector_component: int = DETECTOR_COMPONENT_ID
@@ -106,6 +108,13 @@ class BridgeSettings:
             raise ValueError("stream_hz must exceed 2 Hz (PX4 offboard requirement)")
         if self.speed_mps <= 0 or self.arrival_base_s <= 0 or self.max_retries < 0:
             raise ValueError("speed_mps and arrival_base_s must be positive, max_retries >= 0")
+
+    def approach_s(self, cell_m: float) -> float:
+        """Moving vehicles: how long after entering the acceptance radius to wait for the
+        vehicle to reach the cell centre (where it reports its senses), at most."""
+        if math.isinf(self.speed_mps):
+            return 0.0
+        return 2.0 * self.acceptance_frac * cell_m / self.speed_mps + 0.3
 
     def arrival_timeout_s(self, cell_m: float) -> float:
         """How long to wait for arrival at a neighbouring cell before resending."""
@@ -176,6 +185,7 @@ class Vehicle:
         self.local_offset: tuple[float, float] = (0.0, 0.0)
         self.local_offset_source: str | None = None
         self._pos_count = 0
+        self._pos_time = 0.0  # receive time (batch) of the latest position
         self.yaw_rad: float | None = None
         self.battery_pct: int | None = None
         self.proximity = Proximity(geo.cell_m, geo.heading_deg)
@@ -285,6 +295,7 @@ class Vehicle:
             dn, de = self.local_offset
             self.position_ned = (msg.x + dn, msg.y + de, msg.z)
             self._pos_count += 1
+            self._pos_time = self.link.batch_time
 
     def _set_offset(self, north: float, east: float, source: str) -> None:
         if not (self.settings.use_home_offset and self.settings.setpoint_frame == "local"):
@@ -316,13 +327,15 @@ class Vehicle:
             n, e, _ = self.geo.global_to_ned(msg.lat * 1e-7, msg.lon * 1e-7)
             self.position_ned = (n, e, -msg.relative_alt * 1e-3)
             self._pos_count += 1
+            self._pos_time = self.link.batch_time
 
     def _on_attitude(self, msg: Any) -> None:
         if math.isfinite(msg.yaw):
             self.yaw_rad = msg.yaw
 
     def _on_proximity(self, msg: Any) -> None:
-        self.proximity.update(msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad)
+        self.proximity.update(msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad,
+                              self.link.batch_time)
 
     def _on_named_value_int(self, msg: Any) -> None:
         pid = parse_detection(msg, self.settings.detector_component)
@@ -584,12 +597,15 @@ class Vehicle:
                 raise BridgeError(
                     f"the vehicle did not reach cell {target} after {retries} resends; it is "
                     f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)")
-        # arrived: settle and take the senses of the new cell
+        # arrived: take the senses of the new cell. The instant mock sends them just before
+        # its arrival position, so everything since the setpoint counts. A moving vehicle is
+        # "arrived" at the acceptance radius, still short of the centre: readings count from
+        # the first position near the centre (or after approach_s, at most).
         since = t_send
+        if arrived and not math.isinf(s.speed_mps):
+            since = self._wait_centre(n, e)
         if s.settle_s > 0:
-            t_arr = time.monotonic()
             self.wait_quietly(s.settle_s)
-            since = t_arr
         if self.proximity.stale(since):
             end = time.monotonic() + s.sense_timeout_s
             while self.proximity.stale(since) and (now := time.monotonic()) < end:
@@ -609,6 +625,20 @@ class Vehicle:
         return CellOutcome(target, target != from_cell, False,
                            list(self._dets_by_cell.get(target, ())), self._neighbours(target),
                            0.0, retries, "", True)
+
+    def _wait_centre(self, n: float, e: float) -> float:
+        s = self.settings
+        r2 = (s.centre_frac * self.geo.cell_m) ** 2
+        end = time.monotonic() + s.approach_s(self.geo.cell_m)
+        while True:
+            p = self.position_ned
+            if p is not None and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= r2:
+                return self._pos_time
+            now = time.monotonic()
+            if now >= end:
+                return now
+            self.keepalive.last_kick = now
+            self.link.recv_batch(end - now)
 
     def _stay(self, cell: tuple[int, int], retries: int, reason: str) -> CellOutcome:
         for pid in self._transit_dets:

@@ -136,15 +136,15 @@ def test_real_time_mock(flavour):
                       climb_mps=10.0)
     m.start_in_thread()
     # a moving vehicle is "arrived" inside the acceptance radius, before the cell centre where
-    # the mock's detector and sensors report: settle_s (mission dwell) waits for them
-    s = BridgeSettings(speed_mps=25.0, arrival_base_s=0.5, climb_mps=10.0, px4_prestream_s=0.3,
-                       settle_s=0.3)
+    # the mock's detector and sensors report: the bridge waits for the centre (no dwell needed)
+    s = BridgeSettings(speed_mps=25.0, arrival_base_s=0.5, climb_mps=10.0, px4_prestream_s=0.3)
     v = connect_vehicle(m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=s)
     try:
         v.prepare(10.0)
         assert v.cell == (1, 0)
         o = v.goto_cell(1, 1)
-        assert o.moved and o.retries == 0 and 0.4 < o.elapsed_s < 2.0
+        assert o.moved and o.retries == 0 and 0.3 < o.elapsed_s < 2.0
+        assert o.neighbours_blocked == [False, False, False, True]  # (2, 1), not (1, 0)'s
         o = v.goto_cell(1, 2)
         assert o.moved and o.detections == [0]
         time.sleep(0.7)  # the detector repeats at 2 Hz while the vehicle stays
