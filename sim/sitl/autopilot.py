@@ -16,9 +16,10 @@ sends, in this order: ``DISTANCE_SENSOR`` x4, ``OBSTACLE_DISTANCE``, ``NAMED_VAL
 "PATIENT" (from the detector component, when a patient is there), ``LOCAL_POSITION_NED``,
 ``GLOBAL_POSITION_INT`` (docs/INTERFACES.md "MAVLink conventions").
 
-Accepted setpoints: a setpoint whose cell differs from the current goal. Repeats of the goal are
-keep-alives; in instant mode a repeat of the cell the vehicle is already in sends the arrival
-messages again (so a client that lost them can ask again). Dynamic obstacles move by
+Accepted setpoints: a setpoint whose cell differs from the current goal. Repeats of the goal,
+and of a refused target until another one is accepted, are keep-alives; in instant mode a repeat
+of the cell the vehicle is already in sends the senses and position again, without the detector
+(so a client that lost them can ask again). Dynamic obstacles move by
 :func:`sim.kernels.move_obstacles` once per accepted setpoint, right after its first grid step (or
 bump), so the senses sent at arrival already show the world the next decision faces.
 """
