@@ -176,6 +176,8 @@ def test_silent_endpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert rc == 2
     line = _one_line(err)
     assert "no heartbeat" in line and str(port) in line
+    # nothing flew: the directory can be used again
+    assert not (tmp_path / "x" / "decisions.jsonl").exists()
 
 
 def test_real_vehicle_needs_arm(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

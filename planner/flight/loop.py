@@ -256,7 +256,6 @@ def run_steps(
     log: DecisionLog | None = None,
     progress: Progress | None = None,
     t0: float | None = None,
-    dwell_s: float = 0.0,
 ) -> None:
     """Step until the flight is over: decide, fly (or bump without traffic), learn, log."""
     t0 = time.monotonic() if t0 is None else t0
@@ -268,8 +267,6 @@ def run_steps(
             out = state.bump_outcome()
         else:
             out = Outcome.from_vehicle(vehicle.goto_cell(*mv.target))
-            if dwell_s > 0 and out.moved:
-                time.sleep(dwell_s)
         rec = state.apply(mv, out)
         if log is not None:
             rec["t"] = round(time.monotonic() - t0, 6)
@@ -339,7 +336,7 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
     state = FlightState(cfg, learner)
     mock = None
     vehicle = None
-    log = DecisionLog(log_dir / DECISIONS)
+    log: DecisionLog | None = None  # created at take-off: a failed connect leaves no flight
     progress = Progress(out, cfg.step_budget, cfg.expected_patients, opts.quiet)
     t_start = time.monotonic()
     summary: dict[str, Any] = {}
@@ -362,11 +359,13 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
                 f"the vehicle is at cell ({x0}, {y0}), "
                 f"outside the {cfg.width}x{cfg.height} search grid",
             )
+        log = DecisionLog(log_dir / DECISIONS)
         log.header(cfg.to_dict(), [x0, y0], mission=mission.name, vehicle=settings["vehicle"])
         t0 = time.monotonic()
         state.begin(state.state_of(x0, y0))
         try:
-            run_steps(state, vehicle, log, progress, t0, mission.flight.dwell_s)
+            # the dwell is the bridge's settle time (connect.bridge_settings), not slept here
+            run_steps(state, vehicle, log, progress, t0)
         except KeyboardInterrupt:
             state.end_reason = "interrupted"
             raise
@@ -396,9 +395,10 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
             vehicle.close()
         if mock is not None:
             mock.stop()
-        if summary:
-            log.write({"type": "summary", **summary})
-        log.close()
+        if log is not None:
+            if summary:
+                log.write({"type": "summary", **summary})
+            log.close()
     summary["setup_s"] = time.monotonic() - t_start - summary.get("time_s", 0.0)
     import numpy as np
 
