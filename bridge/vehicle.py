@@ -720,7 +720,10 @@ def connect_vehicle(
     if isinstance(tlog, TlogWriter) or tlog is None:
         writer, owns = tlog, False
     else:
-        writer, owns = TlogWriter(tlog), True
+        try:
+            writer, owns = TlogWriter(tlog), True
+        except OSError as e:
+            raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
     link: Link | None = None
     try:
         link = Link(url, tlog=writer)

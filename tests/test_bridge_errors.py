@@ -157,3 +157,11 @@ def test_not_armed_without_arm():
     finally:
         stop.set()
         th.join()
+
+
+def test_unwritable_tlog(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(BridgeError, match="cannot write the telemetry log"):
+        connect_vehicle(f"udpin:127.0.0.1:{free_port()}", GEO, tlog=blocker / "f.tlog",
+                        heartbeat_timeout_s=0.1)
