@@ -103,14 +103,13 @@ ExplorerState = namedtuple(
         "visits",
         "ever_blocked",
         "prior",
-        "bel",
         "xval",
         "gpow",
         "dist",
         "queue",
     ],
 )
-EX_FIELDS = tuple(f for f in ExplorerState._fields if f not in ("gpow", "dist", "queue", "bel"))
+EX_FIELDS = tuple(f for f in ExplorerState._fields if f not in ("gpow", "dist", "queue"))
 
 _DX = np.array([0, 0, -1, 1], dtype=np.int64)
 _DY = np.array([1, -1, 0, 0], dtype=np.int64)
@@ -258,27 +257,22 @@ def _arrive(ex, s: int, a: int, s2: int) -> None:
             ex.ever_blocked[n] = 1
 
 
-@njit(cache=True)
-def _belief(ex, horizon: int) -> None:
-    t = ex.xi[XI_T]
-    for c in range(ex.known.shape[0]):
-        k = ex.known[c]
-        if k == 1 and horizon >= 0 and t - ex.last_seen[c] > horizon:
-            ex.bel[c] = -1
-        else:
-            ex.bel[c] = k
+@njit(cache=True, inline="always")
+def _blocked(ex, c: int, horizon: int) -> bool:
+    """Believed blocked: known blocked and, with ``horizon >= 0``, sensed so within the last
+    ``horizon`` steps (older obstacles may have moved: unknown)."""
+    if ex.known[c] != 1:
+        return False
+    return horizon < 0 or ex.xi[XI_T] - ex.last_seen[c] <= horizon
 
 
 @njit(cache=True)
-def _best_target(ex, src: int) -> float:
+def _best_target(ex, src: int, horizon: int) -> float:
     """``max over unvisited c of g(c) * gamma_x ** d(src, c)`` by BFS over cells not believed
     blocked; stops once no farther cell can beat the best (``g <= 1``)."""
     w, h = ex.xi[XI_W], ex.xi[XI_H]
-    dist, queue, bel, gp = ex.dist, ex.queue, ex.bel, ex.gpow
-    n = w * h
-    for i in range(n):
-        dist[i] = -1
-    dist[src] = 0
+    dist, queue, gp = ex.dist, ex.queue, ex.gpow
+    dist[src] = 0  # dist is -1 everywhere between calls (reset below: O(cells touched))
     queue[0] = src
     head, tail = 0, 1
     best = 0.0
@@ -311,11 +305,13 @@ def _best_target(ex, src: int) -> float:
                 best = v
         for a in range(4):
             nb = _nb(c, a, w, h)
-            if nb < 0 or dist[nb] >= 0 or bel[nb] == 1:
+            if nb < 0 or dist[nb] >= 0 or _blocked(ex, nb, horizon):
                 continue
             dist[nb] = d + 1
             queue[tail] = nb
             tail += 1
+    for i in range(tail):
+        dist[queue[i]] = -1
     return best + mass * total
 
 
@@ -342,16 +338,15 @@ def exploration_values(ex, s: int) -> int:
     horizon = first
     n_ok = 0
     for level in range(levels):
-        _belief(ex, horizon)
         n_ok = 0
         any_target = False
         for a in range(4):
             n = _nb(s, a, w, h)
-            if n < 0 or ex.bel[n] == 1:
+            if n < 0 or _blocked(ex, n, horizon):
                 ex.xval[a] = -1.0
                 continue
             n_ok += 1
-            v = _best_target(ex, n) * ex.gpow[1]
+            v = _best_target(ex, n, horizon) * ex.gpow[1]
             ex.xval[a] = v
             if v > 0.0:
                 any_target = True
@@ -642,10 +637,9 @@ def new_explorer_state(
         visits=np.zeros(n, dtype=np.int64),
         ever_blocked=np.zeros(n, dtype=np.uint8),
         prior=prior.copy(),
-        bel=np.zeros(n, dtype=np.int8),
         xval=np.zeros(4, dtype=np.float64),
         gpow=xs.gamma_x ** np.arange(n + 2, dtype=np.float64),
-        dist=np.zeros(n, dtype=np.int64),
+        dist=np.full(n, -1, dtype=np.int64),
         queue=np.zeros(n, dtype=np.int64),
     )
 
