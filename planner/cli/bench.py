@@ -39,6 +39,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="learners to measure (default all)")  # fmt: skip
     p.add_argument("--steps", type=int, metavar="N", help="env-steps per measurement")
     p.add_argument("--no-cold", action="store_true", help="skip the cold-start measurement")
+    p.add_argument("--flight", type=int, nargs="?", const=10_000, metavar="STEPS",
+                   help="also measure the flight loop against the mock (default 10000 steps; "
+                   "planner.flight.bench)")  # fmt: skip
     return p
 
 
@@ -77,8 +80,16 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.flush()
 
     result = run_bench(cases, cold=not args.no_cold, progress=progress)
+    flight_text = None
+    if args.flight:
+        from planner.flight.bench import flight_benchmark, format_benchmark
+
+        result["flight"] = flight_benchmark(args.flight)
+        flight_text = format_benchmark(result["flight"])
     if not args.json:
         sys.stdout.write(format_table(result) + "\n")
+        if flight_text:
+            sys.stdout.write(flight_text + "\n")
     else:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     return 0
