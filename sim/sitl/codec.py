@@ -249,7 +249,7 @@ def parse_frames(data: bytes, counts: Counts | None = None) -> list[Frame]:
                 counts.garbage += n - i
             break
         cls = mavlink.mavlink_map.get(msgid)
-        if cls is None:
+        if cls is None or (b == 0xFD and incompat & 0xFE):  # unknown id or incompat flag: drop
             if counts is not None:
                 counts.unknown += 1
             i = end
