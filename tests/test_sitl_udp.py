@@ -206,6 +206,7 @@ def test_child_process_mock(world):
     finally:
         mk.stop()
     assert mk._proc is None
+    assert mk.counters.rx_frames >= 1  # the child's counters, adopted at stop()
 
 
 def test_bind_error_is_clear(world):

@@ -1,12 +1,14 @@
 """Child-process entry of the mock (used by :meth:`MockAutopilot.start_in_process`).
 
 Reads a pickled ``{"ctor": {...}, "bind": str, "out": [...]}`` from stdin, binds, prints
-``HOST PORT`` on stdout, and runs until stdin is closed (the parent went away or called stop).
+``HOST PORT`` on stdout, and runs until stdin is closed (the parent went away or called stop);
+then prints its counters as one JSON line.
 For a mock on the command line use ``planner sitl``.
 """
 
 from __future__ import annotations
 
+import json
 import pickle
 import sys
 import threading
@@ -30,6 +32,8 @@ def main() -> int:
 
     threading.Thread(target=watch_parent, daemon=True).start()
     mock.run()
+    # the parent reads this after closing our stdin: the counters of the run
+    print(json.dumps(mock.counters.as_dict()), flush=True)
     return 0
 
 

@@ -18,6 +18,7 @@ filters, delays or repeats datagrams (``MockAutopilot(..., link_factory=MyLink)`
 
 from __future__ import annotations
 
+import json
 import pickle
 import select
 import socket
@@ -265,8 +266,9 @@ class MockAutopilot:
 
     def start_in_process(self, bind: str = "127.0.0.1:0", out: list[str] | None = None) -> int:
         """Run a copy of this mock in a child process (``python -m sim.sitl``, its own GIL: the
-        realistic setup for speed figures); returns the port. Counters stay in the child; the
-        child ends when :meth:`stop` closes its stdin (or this process dies)."""
+        realistic setup for speed figures); returns the port. The child ends when :meth:`stop`
+        closes its stdin (or this process dies); :attr:`counters` are the child's after
+        :meth:`stop` (not updated while it runs)."""
         proc = subprocess.Popen(
             [sys.executable, "-m", "sim.sitl"], stdin=subprocess.PIPE, stdout=subprocess.PIPE
         )
@@ -293,16 +295,28 @@ class MockAutopilot:
         if self._proc is not None:
             proc, self._proc = self._proc, None
             try:
-                proc.stdin.close()  # the child's cue to stop
-                proc.wait(2.0)
-            except (OSError, subprocess.TimeoutExpired):
+                # closing the child's stdin is its cue to stop (communicate closes it)
+                out, _ = proc.communicate(timeout=2.0)
+                self._adopt_counters(out)
+            except (OSError, ValueError, subprocess.TimeoutExpired):
                 proc.kill()
                 proc.wait()
-            if proc.stdout is not None:
-                proc.stdout.close()
         if self.sock is not None:
             self.sock.close()
             self.sock = None
+
+    def _adopt_counters(self, out: bytes | None) -> None:
+        # the child's final counters replace the (idle) local ones
+        lines = (out or b"").decode(errors="replace").strip().splitlines()
+        if not lines:
+            return
+        try:
+            final = json.loads(lines[-1])
+        except ValueError:
+            return
+        for k, v in final.items():
+            if hasattr(self.autopilot.counters, k):
+                setattr(self.autopilot.counters, k, int(v))
 
     def __enter__(self) -> MockAutopilot:
         return self
