@@ -44,8 +44,8 @@ MOCK_MODES = ("instant", "speed")
 TRACES = ("accumulating", "replacing")
 LINK_LOSS_ACTIONS = ("hold", "rtl", "land")
 END_ACTIONS = ("rtl", "land")
-# Mirrors planner.learners.LEARNERS (docs/INTERFACES.md); checked against it when importable.
-LEARNER_NAMES = ("sarsa_lambda", "q_learning", "dyna_q", "nstep_sarsa")
+# Mirrors planner.learners.LEARNERS + EXPLORERS (docs/INTERFACES.md); they win when importable.
+LEARNER_NAMES = ("sarsa_lambda", "q_learning", "dyna_q", "nstep_sarsa", "explorer")
 PICTURE_CHARS = "#SP."
 MAX_CELLS = 1_000_000  # a 1000 x 1000 grid; the Q-table alone is then 32 MB
 
@@ -768,9 +768,9 @@ class _Parser:
         d = LearnerConfig()
         names = LEARNER_NAMES
         try:  # the learner registry is the authority once it exists
-            from planner.learners import LEARNERS
+            from planner.learners import EXPLORERS, LEARNERS
 
-            names = tuple(LEARNERS)
+            names = (*LEARNERS, *EXPLORERS)
         except Exception:  # noqa: BLE001 - fall back to the documented names
             pass
         name = s.choice("name", d.name, names)

@@ -293,3 +293,22 @@ def test_shipped_missions_fly(
     s = json.loads((logs / "summary.json").read_text())
     assert s["steps"] == 120 or s["end_reason"] == "all_found"
     assert main(["replay", str(logs), "--verify", "--no-png"]) == 0
+
+
+def test_explorer_flight_and_kb(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    m = tmp_path / "explorer.yaml"
+    m.write_text(
+        MISSION.format(flavour="ardupilot", budget=1500, strategy="depth_first").replace(
+            "learner: {seed: 3, epsilon: 0.2}", "learner: {name: explorer, seed: 3}"
+        )
+    )
+    logs = tmp_path / "ex"
+    rc, out, err = fly(["--mission", str(m), "--log-dir", str(logs)], capsys)
+    assert rc == 0, err
+    s = json.loads((logs / "summary.json").read_text())
+    assert s["end_reason"] == "all_found" and s["patients_found"] == 2
+    kb = KnowledgeBase.load(tmp_path / "kb.npz", 8, 6)
+    assert len(kb) == 1 and kb.trajectories[0].protocol == "paper"
+    assert kb.trajectories[0].env_return == 4.0
+    assert main(["replay", str(logs), "--verify", "--no-png"]) == 0
+    assert "identical" in capsys.readouterr().out

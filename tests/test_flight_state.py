@@ -106,12 +106,13 @@ def _fly(m, cfg, log_path: Path | None = None, seed: int = 0):
     v = FakeVehicle(m, seed)
     st = FlightState(cfg, make_flight_learner(cfg))
     x, y = v.sense().cell
+    nb = v.sense().neighbours_blocked
     log = None
     if log_path is not None:
         log = DecisionLog(log_path / "decisions.jsonl")
-        log.header(cfg.to_dict(), [x, y], mission="test")
+        log.header(cfg.to_dict(), [x, y], mission="test", start_neighbours=nb)
         (log_path / "settings.json").write_text(json.dumps({"flight": cfg.to_dict()}))
-    st.begin(st.state_of(x, y))
+    st.begin(st.state_of(x, y), nb)
     run_steps(st, v, log)
     if log is not None:
         log.write({"type": "summary", **st.summary()})
@@ -267,3 +268,18 @@ def test_sr_from_a_flight_trajectory(gm, tmp_path: Path) -> None:
     shaped.begin(shaped.state_of(*v.sense().cell))
     run_steps(shaped, v)
     assert shaped.summary()["shaped_return"] > shaped.summary()["env_return"]
+
+
+@pytest.mark.parametrize("strategy", ["depth_first", "breadth_first"])
+def test_explorer_flies_and_verifies(gm, tmp_path: Path, strategy: str) -> None:
+    cfg = _cfg(gm, learner="explorer", strategy=strategy, leg_steps=60, step_budget=3000)
+    st, v = _fly(gm, cfg, tmp_path)
+    s = st.summary()
+    assert s["end_reason"] == "all_found" and s["patients_found"] == 2
+    assert verify(load_flight(tmp_path)).identical
+    from planner.flight.state import found_cells
+
+    cells = found_cells(st)
+    assert sorted(cells) == sorted(int(p) for p in gm.patients)
+    states, actions, nexts = st.learner.trajectory(st.start, cells)
+    assert len(states) > 0 and set(cells) <= set(int(n) for n in nexts)

@@ -26,7 +26,7 @@ import numpy as np
 
 from planner.flight.connect import connect, start_mock
 from planner.flight.decision_log import DecisionLog
-from planner.flight.loop import FlyOptions, flight_config, run_steps, vehicle_cell
+from planner.flight.loop import FlyOptions, flight_config, run_steps, vehicle_senses
 from planner.flight.state import FlightState, make_flight_learner
 from planner.mission import load_mission
 
@@ -70,8 +70,8 @@ def flight_benchmark(
                 t_prep = time.perf_counter()
                 v.prepare(m.flight.altitude_m)
                 prep_s = time.perf_counter() - t_prep
-                x, y = vehicle_cell(v)
-                state.begin(state.state_of(x, y))
+                (x, y), nb = vehicle_senses(v)
+                state.begin(state.state_of(x, y), nb)
                 dlog = DecisionLog(Path(tmp) / "d.jsonl") if log else None
                 lat: list[float] = []
                 t0 = time.perf_counter()

@@ -81,11 +81,13 @@ def flight_config(mission: Mission, opts: FlyOptions) -> FlightConfig:
     L = mission.learner
     expected = mission.search.expected_patients
     map_hash = ""
+    dynamic = True  # a real area: obstacles may move (the explorer lets sensed ones go stale)
     if mission.truth is not None and opts.connect is None:
         from sim.generator import map_hash as _mh
 
         truth = mission.truth_map()
         map_hash = _mh(truth)
+        dynamic = bool(truth.dynamic)
         if expected is None:
             expected = len(truth.patients)
     budget = opts.steps if opts.steps is not None else mission.search.step_budget
@@ -113,6 +115,7 @@ def flight_config(mission: Mission, opts: FlyOptions) -> FlightConfig:
         },
         learner_seed=opts.seed if opts.seed is not None else L.seed,
         use_sr=L.use_sr,
+        learner_dynamic=dynamic,
         mission_name=mission.name,
         map_hash=map_hash,
     )
@@ -277,13 +280,19 @@ def run_steps(
 
 def vehicle_cell(vehicle: Any) -> tuple[int, int]:
     """The vehicle's current cell from ``vehicle.sense()``."""
+    return vehicle_senses(vehicle)[0]
+
+
+def vehicle_senses(vehicle: Any) -> tuple[tuple[int, int], list[bool] | None]:
+    """``(cell, neighbours_blocked)`` from ``vehicle.sense()``."""
     sensed = vehicle.sense()
     cell = getattr(sensed, "cell", None)
+    nb = getattr(sensed, "neighbours_blocked", None)
     if cell is None and isinstance(sensed, dict):
-        cell = sensed.get("cell")
+        cell, nb = sensed.get("cell"), sensed.get("neighbours_blocked")
     if cell is None:
         cell = sensed[0]
-    return int(cell[0]), int(cell[1])
+    return (int(cell[0]), int(cell[1])), (None if nb is None else [bool(b) for b in nb])
 
 
 def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
@@ -351,7 +360,7 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
         vehicle = _c.connect(mission, url, tlog=log_dir / TLOG, mock=use_mock, opts=opts)
         vehicle.prepare(mission.flight.altitude_m)
         prepared = True
-        x0, y0 = vehicle_cell(vehicle)
+        (x0, y0), nb0 = vehicle_senses(vehicle)
         if not state.in_grid(x0, y0):
             raise user_error(
                 mission.source,
@@ -360,9 +369,15 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
                 f"outside the {cfg.width}x{cfg.height} search grid",
             )
         log = DecisionLog(log_dir / DECISIONS)
-        log.header(cfg.to_dict(), [x0, y0], mission=mission.name, vehicle=settings["vehicle"])
+        log.header(
+            cfg.to_dict(),
+            [x0, y0],
+            mission=mission.name,
+            vehicle=settings["vehicle"],
+            start_neighbours=nb0,
+        )
         t0 = time.monotonic()
-        state.begin(state.state_of(x0, y0))
+        state.begin(state.state_of(x0, y0), nb0)
         try:
             # the dwell is the bridge's settle time (connect.bridge_settings), not slept here
             run_steps(state, vehicle, log, progress, t0)
@@ -423,7 +438,17 @@ def _join_kb(
     if kb_path is None or kb is None:
         return None
     info: dict[str, Any] = {"path": str(kb_path), "before": before, "after": before, "added": 0}
-    best = state.best_trajectory()
+    protocol = cfg.protocol
+    if hasattr(state.learner, "trajectory"):
+        # the explorer writes its D* entry itself: shortest known paths base -> each find
+        from planner.flight.state import found_cells
+
+        cells = found_cells(state)
+        s, a, s2 = state.learner.trajectory(state.start, cells)
+        best = (2.0 * len(cells), s, a, s2) if cells else None
+        protocol = "paper"
+    else:
+        best = state.best_trajectory()
     if not mission.knowledge_base.update or best is None or best[0] <= 0:
         # a segment that found nobody teaches nothing worth imitating
         return info
@@ -440,7 +465,7 @@ def _join_kb(
         seed=cfg.learner_seed,
         map_hash=cfg.map_hash,
         learner=cfg.learner,
-        protocol=cfg.protocol,
+        protocol=protocol,
         episode=-1,
     )
     fresh = KnowledgeBase.load_or_new(kb_path, cfg.width, cfg.height)

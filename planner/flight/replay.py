@@ -438,7 +438,7 @@ def verify(fl: FlightLog) -> VerifyResult:
             sr = SRHeuristic.from_knowledge(kb, cfg.width, cfg.height)
     state = FlightState(cfg, make_flight_learner(cfg, sr))
     x0, y0 = fl.header["start_cell"]
-    state.begin(state.state_of(x0, y0))
+    state.begin(state.state_of(x0, y0), fl.header.get("start_neighbours"))
     for i, rec in enumerate(fl.steps):
         mv = state.next_move()
         want = _rec_key(rec)

@@ -65,6 +65,7 @@ class FlightConfig:
     learner_settings: dict[str, Any] = field(default_factory=dict)
     learner_seed: int = 0
     use_sr: bool = True
+    learner_dynamic: bool = True  # the explorer only: sensed obstacles may move (go stale)
     mission_name: str = ""
     map_hash: str = ""
 
@@ -160,6 +161,8 @@ class FlightState:
     def __init__(self, cfg: FlightConfig, learner: Any) -> None:
         self.cfg = cfg
         self.learner = learner
+        # the explorer learner takes the drone's senses too (docs/INTERFACES.md, "explorer")
+        self.senses = hasattr(learner, "sense")
         n = cfg.n_states
         self.w, self.h = cfg.width, cfg.height
         self.mission_known = np.zeros(n, dtype=np.uint8)
@@ -217,10 +220,19 @@ class FlightState:
 
     # -- the step protocol ---------------------------------------------------------------------
 
-    def begin(self, s0: int) -> None:
-        """Take off at state ``s0`` (the vehicle's reported cell): the first leg starts."""
+    def begin(self, s0: int, neighbours_blocked: list[bool] | None = None) -> None:
+        """Take off at state ``s0`` (the vehicle's reported cell, with what it senses there):
+        the first leg starts."""
         self.s = self.start = int(s0)
         self.visited[self.s] = 1
+        if neighbours_blocked is not None:
+            x0, y0 = self.xy(self.s)
+            for a, b in enumerate(neighbours_blocked[:4]):
+                nx, ny = x0 + int(DX[a]), y0 + int(DY[a])
+                if self.in_grid(nx, ny):
+                    self._mark(self.state_of(nx, ny), bool(b))
+            if self.senses:
+                self.learner.sense(self.s, [bool(b) for b in neighbours_blocked[:4]])
         self._start_segment()
         if self.cfg.expected_patients == 0 and self.cfg.protocol == "mission":
             self.done, self.end_reason = True, "all_found"
@@ -309,7 +321,10 @@ class FlightState:
             self.leg_step += 1
             terminal = all_found or (self.cfg.protocol == "paper" and reward > 0)
             before = self.learner.shaped_return
-            a2 = self.learner.observe(reward, s2, terminal)
+            if self.senses:
+                a2 = self.learner.observe(reward, s2, terminal, blocked=outcome.neighbours_blocked)
+            else:
+                a2 = self.learner.observe(reward, s2, terminal)
             self.env_return += reward
             self.shaped_return += self.learner.shaped_return - before
             self.seg_s.append(s)
@@ -327,6 +342,8 @@ class FlightState:
                 if not all_found:
                     self._go_home(events)
         else:
+            if self.senses and outcome.neighbours_blocked is not None:
+                self.learner.sense(s2, outcome.neighbours_blocked)  # searched on the way home
             self.return_steps += 1
             self.return_steps_now += 1
             if s2 != s and self.path and self.path[0] == s2:
@@ -552,15 +569,41 @@ def bfs_path(free: np.ndarray, w: int, h: int, src: int, dst: int) -> list[int]:
 
 
 def make_flight_learner(cfg: FlightConfig, sr: Any = None) -> Any:
-    """The flight's learner: stream ``spawn(learner_seed, 2, 0)`` (INTERFACES.md, Randomness)."""
-    from planner.learners import LearnerSettings, make_learner
+    """The flight's learner: stream ``spawn(learner_seed, 2, 0)`` (INTERFACES.md, Randomness).
+    The explorer also learns the mission's known obstacles."""
+    from planner.learners import EXPLORERS, LearnerSettings, make_learner
     from sim.rng import spawn
 
     settings = LearnerSettings(**cfg.learner_settings)
-    return make_learner(
-        cfg.learner,
-        n_states=cfg.n_states,
-        settings=settings,
-        rng=spawn(cfg.learner_seed, 2, 0),
-        sr=sr if cfg.use_sr else None,
-    )
+    rng = spawn(cfg.learner_seed, 2, 0)
+    sr = sr if cfg.use_sr else None
+    if cfg.learner in EXPLORERS:
+        from planner.learners.explorer import make_explorer
+
+        learner = make_explorer(
+            cfg.n_states,
+            settings,
+            sr=sr,
+            rng=rng,
+            width=cfg.width,
+            height=cfg.height,
+            dynamic=cfg.learner_dynamic,
+        )
+        if cfg.known_obstacles:
+            learner.know_blocked(cfg.known_obstacles)
+        return learner
+    return make_learner(cfg.learner, n_states=cfg.n_states, settings=settings, rng=rng, sr=sr)
+
+
+def found_cells(state: FlightState) -> list[int]:
+    """The cells where patients were first detected, in the order they were found."""
+    cells: list[int] = []
+    for f in state.finds:
+        c = state.state_of(*f["cell"])
+        if (
+            f["patients"]
+            and c not in cells
+            and any(state.found.get(p) == f["step"] for p in f["patients"])
+        ):
+            cells.append(c)
+    return cells
