@@ -66,7 +66,7 @@ class _Plan:
             args = []
             for tip, n in self.picks:
                 f = t[tip]
-                args.append(f if n == 1 or isinstance(f, bytes) else list(t[tip:tip + n]))
+                args.append(f if n == 1 or isinstance(f, bytes) else list(t[tip : tip + n]))
         if self.has_bytes:
             args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
         return self.cls(*args)
@@ -104,7 +104,7 @@ class DatagramDecoder:
             flen = 12 + plen + (13 if inc & _SIGNED else 0)
             if inc & ~_SIGNED or i + flen > n:
                 return self._rest(data[i:], out)
-            frame = data[i:i + flen]
+            frame = data[i : i + flen]
             i += flen
             msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
             plan = self._plan(msgid)
@@ -114,11 +114,14 @@ class DatagramDecoder:
                 out.append(self._slow(frame))
                 continue
             crc = _CRC.unpack_from(frame, 10 + plen)[0]
-            if crc != _crc(frame[1:10 + plen], plan.crc_extra):
-                out.append(self.ml.MAVLink_bad_data(bytearray(frame),
-                                                    f"invalid MAVLink CRC in msgID {msgid}"))
+            if crc != _crc(frame[1 : 10 + plen], plan.crc_extra):
+                out.append(
+                    self.ml.MAVLink_bad_data(
+                        bytearray(frame), f"invalid MAVLink CRC in msgID {msgid}"
+                    )
+                )
                 continue
-            payload = frame[10:10 + plen]
+            payload = frame[10 : 10 + plen]
             size = plan.size
             if plen < size:
                 payload += bytes(size - plen)  # MAVLink 2 truncates trailing zero bytes
@@ -131,7 +134,7 @@ class DatagramDecoder:
                 continue
             m._signed = False
             m._msgbuf = bytearray(frame)
-            m._payload = m._msgbuf[6:-(2 + (13 if inc & _SIGNED else 0))]
+            m._payload = m._msgbuf[6 : -(2 + (13 if inc & _SIGNED else 0))]
             m._crc = crc
             m._header = self._header(msgid, inc, frame[3], plen, frame[4], frame[5], frame[6])
             out.append(m)
@@ -142,8 +145,11 @@ class DatagramDecoder:
         out.extend(mav.parse_buffer(data) or [])
         if mav.buf_len():
             # a frame cut at the end of a datagram can never be completed by the next one
-            out.append(self.ml.MAVLink_bad_data(bytearray(mav.buf[mav.buf_index:]),
-                                                "frame cut at the end of a datagram"))
+            out.append(
+                self.ml.MAVLink_bad_data(
+                    bytearray(mav.buf[mav.buf_index :]), "frame cut at the end of a datagram"
+                )
+            )
             mav.buf = bytearray()
             mav.buf_index = 0
             mav.expected_length = self.ml.HEADER_LEN_V1 + 2

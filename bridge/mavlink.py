@@ -75,11 +75,16 @@ def parse_url(url: str) -> LinkAddress:
     if not isinstance(url, str) or not url.strip():
         raise BridgeError("empty MAVLink connection URL (e.g. udpin:127.0.0.1:14550)")
     u = url.strip()
-    kinds = {"udpin:": "udpin", "udp:": "udpin", "udpout:": "udpout", "tcp:": "tcp",
-             "tcpin:": "tcpin"}
+    kinds = {
+        "udpin:": "udpin",
+        "udp:": "udpin",
+        "udpout:": "udpout",
+        "tcp:": "tcp",
+        "tcpin:": "tcpin",
+    }
     for prefix, kind in kinds.items():
         if u.startswith(prefix):
-            rest = u[len(prefix):]
+            rest = u[len(prefix) :]
             _check_hostport(url, rest)
             return LinkAddress(url, kind, f"{kind}:{rest}")
     if _SERIAL.match(u) and (u.startswith("/") or u.upper().startswith("COM") or ":\\" in u):
@@ -196,8 +201,11 @@ class Link:
             self.tlog.write(buf)
 
     def send_gcs_heartbeat(self) -> None:
-        self.send(self.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+        self.send(
+            self.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+            )
+        )
 
     # -- receiving ------------------------------------------------------------------------------
 
@@ -338,14 +346,22 @@ class Link:
                 return False
 
         with self._send_lock:
-            self.conn.setup_signing(bytes(key), sign_outgoing=sign_outgoing,
-                                    allow_unsigned_callback=allow_unsigned, link_id=link_id)
+            self.conn.setup_signing(
+                bytes(key),
+                sign_outgoing=sign_outgoing,
+                allow_unsigned_callback=allow_unsigned,
+                link_id=link_id,
+            )
 
     @property
     def signing_counts(self) -> dict[str, int]:
         s = self.mav.signing
-        return {"good": s.goodsig_count, "bad": s.badsig_count, "unsigned_accepted":
-                s.unsigned_count, "rejected": s.reject_count}
+        return {
+            "good": s.goodsig_count,
+            "bad": s.badsig_count,
+            "unsigned_accepted": s.unsigned_count,
+            "rejected": s.reject_count,
+        }
 
     # -- lifecycle ------------------------------------------------------------------------------
 

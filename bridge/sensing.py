@@ -146,8 +146,9 @@ class Proximity:
             return True
         if kind == "OBSTACLE_DISTANCE":
             told = False
-            for a, b in enumerate(parse_obstacle_distance(msg, self.cell_m, yaw_rad,
-                                                          self.heading_deg)):
+            for a, b in enumerate(
+                parse_obstacle_distance(msg, self.cell_m, yaw_rad, self.heading_deg)
+            ):
                 if b is None:
                     continue
                 self.blocked[a] = b

@@ -64,14 +64,30 @@ from bridge.sensing import (
 )
 from bridge.tlog import TlogWriter
 
-_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-                 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+_RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
 BLOCKED_TEXT = "target blocked"
 # state that only the autopilot itself may set; proximity and detections may come from any
 # component of the vehicle (companion computers run obstacle sensors and the detector)
-_AUTOPILOT_ONLY = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-                             "ATTITUDE", "COMMAND_ACK", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
-                             "SYS_STATUS"})
+_AUTOPILOT_ONLY = frozenset(
+    {
+        "HEARTBEAT",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "ATTITUDE",
+        "COMMAND_ACK",
+        "HOME_POSITION",
+        "GPS_GLOBAL_ORIGIN",
+        "SYS_STATUS",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -186,6 +202,7 @@ class Vehicle:
         self.local_offset_source: str | None = None
         self._pos_count = 0
         self._pos_time = 0.0  # receive time (batch) of the latest position
+        self._raw_local: tuple[float, float, float] | None = None  # as the vehicle sent it
         self.yaw_rad: float | None = None
         self.battery_pct: int | None = None
         self.proximity = Proximity(geo.cell_m, geo.heading_deg)
@@ -224,8 +241,9 @@ class Vehicle:
             "GPS_GLOBAL_ORIGIN": self._on_global_origin,
         }
         link.on_message = self._on_message
-        self.keepalive = KeepAlive(self, rate_hz=self.settings.stream_hz,
-                                   watchdog_s=self.settings.watchdog_s)
+        self.keepalive = KeepAlive(
+            self, rate_hz=self.settings.stream_hz, watchdog_s=self.settings.watchdog_s
+        )
         self.flavour: Flavour = flavour_cls(self)
         self.keepalive.start()
 
@@ -255,14 +273,20 @@ class Vehicle:
     def counters(self) -> dict[str, Any]:
         ln = self.link
         return {
-            "msgs_in": ln.msgs_in, "msgs_out": ln.msgs_out, "bytes_in": ln.bytes_in,
-            "bytes_out": ln.bytes_out, "bad_packets": ln.bad_packets,
-            "setpoints": self.setpoints_sent, "retries": self.retries,
-            "gate_refusals": dict(self.gate_refusals), "vehicle_refusals": self.vehicle_refusals,
+            "msgs_in": ln.msgs_in,
+            "msgs_out": ln.msgs_out,
+            "bytes_in": ln.bytes_in,
+            "bytes_out": ln.bytes_out,
+            "bad_packets": ln.bad_packets,
+            "setpoints": self.setpoints_sent,
+            "retries": self.retries,
+            "gate_refusals": dict(self.gate_refusals),
+            "vehicle_refusals": self.vehicle_refusals,
             "stream_setpoints": self.keepalive.sent_setpoints,
             "watchdog_pauses": self.keepalive.paused_by_watchdog,
             "planner_stalls": self.keepalive.stalls,
-            "ignored_msgs": self.ignored_msgs, "detection_msgs": self.detection_msgs,
+            "ignored_msgs": self.ignored_msgs,
+            "detection_msgs": self.detection_msgs,
         }
 
     def time_boot_ms(self) -> int:
@@ -293,6 +317,7 @@ class Vehicle:
             if not (math.isfinite(msg.x) and math.isfinite(msg.y) and math.isfinite(msg.z)):
                 return  # an estimator without a fix (or hostile input): no position at all
             dn, de = self.local_offset
+            self._raw_local = (msg.x, msg.y, msg.z)
             self.position_ned = (msg.x + dn, msg.y + de, msg.z)
             self._pos_count += 1
             self._pos_time = self.link.batch_time
@@ -305,6 +330,9 @@ class Vehicle:
         de = east if abs(east) >= 0.05 else 0.0
         self.local_offset = (dn, de)
         self.local_offset_source = source
+        if self._raw_local is not None:  # the last position, in the newly placed frame
+            x, y, z = self._raw_local
+            self.position_ned = (x + dn, y + de, z)
 
     def _on_home_position(self, msg: Any) -> None:
         # home in global and in the vehicle's local frame at once: the local origin follows
@@ -334,8 +362,9 @@ class Vehicle:
             self.yaw_rad = msg.yaw
 
     def _on_proximity(self, msg: Any) -> None:
-        self.proximity.update(msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad,
-                              self.link.batch_time)
+        self.proximity.update(
+            msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad, self.link.batch_time
+        )
 
     def _on_named_value_int(self, msg: Any) -> None:
         pid = parse_detection(msg, self.settings.detector_component)
@@ -395,10 +424,16 @@ class Vehicle:
         return f" (vehicle says: {texts[-1]})" if texts else ""
 
     def wait_position(self) -> tuple[float, float, float]:
-        kind = "LOCAL_POSITION_NED" if self.settings.setpoint_frame == "local" else \
-            "GLOBAL_POSITION_INT"
-        self.wait_until(lambda: self.position_ned is not None, self.settings.position_timeout_s,
-                        f"a position report ({kind})")
+        kind = (
+            "LOCAL_POSITION_NED"
+            if self.settings.setpoint_frame == "local"
+            else "GLOBAL_POSITION_INT"
+        )
+        self.wait_until(
+            lambda: self.position_ned is not None,
+            self.settings.position_timeout_s,
+            f"a position report ({kind})",
+        )
         assert self.position_ned is not None
         return self.position_ned
 
@@ -408,9 +443,12 @@ class Vehicle:
     def wait_altitude(self, altitude_m: float, timeout_s: float) -> None:
         tol = self.altitude_tolerance(altitude_m)
         self.wait_until(
-            lambda: self.position_ned is not None
-            and abs(-self.position_ned[2] - altitude_m) <= tol,
-            timeout_s, f"the vehicle to reach {altitude_m:g} m altitude")
+            lambda: (
+                self.position_ned is not None and abs(-self.position_ned[2] - altitude_m) <= tol
+            ),
+            timeout_s,
+            f"the vehicle to reach {altitude_m:g} m altitude",
+        )
 
     # -- sending --------------------------------------------------------------------------------
 
@@ -425,14 +463,20 @@ class Vehicle:
         retried; DENIED, UNSUPPORTED, FAILED and CANCELLED raise BridgeError at once.
         """
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] \
+        name = (
+            mavlink.enums["MAV_CMD"][command].name
+            if command in mavlink.enums["MAV_CMD"]
             else str(command)
+        )
         s = self.settings
         last: Any = None
         for attempt in range(s.command_retries + 1):
             self._acks.pop(command, None)
-            self.send(self.link.mav.command_long_encode(
-                self.target_system, self.target_component, command, min(attempt, 255), *p))
+            self.send(
+                self.link.mav.command_long_encode(
+                    self.target_system, self.target_component, command, min(attempt, 255), *p
+                )
+            )
             deadline = time.monotonic() + s.command_timeout_s
             while True:
                 ack = self._acks.pop(command, None)
@@ -447,7 +491,8 @@ class Vehicle:
                         break  # TEMPORARILY_REJECTED: try again
                     raise BridgeError(
                         f"autopilot refused {name}: "
-                        f"{_RESULT_NAMES.get(ack.result, ack.result)}{self._recent_text_hint()}")
+                        f"{_RESULT_NAMES.get(ack.result, ack.result)}{self._recent_text_hint()}"
+                    )
                 now = time.monotonic()
                 if now >= deadline:
                     break
@@ -456,11 +501,13 @@ class Vehicle:
             if last is not None and last.result == 1:
                 self.wait_quietly(0.2)
         if last is not None:
-            raise BridgeError(f"autopilot kept rejecting {name} (TEMPORARILY_REJECTED)"
-                              + self._recent_text_hint())
+            raise BridgeError(
+                f"autopilot kept rejecting {name} (TEMPORARILY_REJECTED)" + self._recent_text_hint()
+            )
         raise BridgeError(
             f"no COMMAND_ACK for {name} from system {self.sysid} on {self.link.url} after "
-            f"{s.command_retries + 1} tries")
+            f"{s.command_retries + 1} tries"
+        )
 
     def wait_quietly(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -478,8 +525,10 @@ class Vehicle:
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise BridgeError(f"flight altitude {altitude_m!r} must be a positive number")
         if altitude_m > self.safety.max_alt_m:
-            raise BridgeError(f"flight altitude {altitude_m:g} m is above the mission's "
-                              f"maximum of {self.safety.max_alt_m:g} m")
+            raise BridgeError(
+                f"flight altitude {altitude_m:g} m is above the mission's "
+                f"maximum of {self.safety.max_alt_m:g} m"
+            )
         if not self.armed and not self.arm:
             raise BridgeError(NOT_ARMED_MESSAGE)  # before any command goes out
         self.altitude_m = float(altitude_m)
@@ -492,7 +541,8 @@ class Vehicle:
         if not self.geo.in_grid(*cell):
             raise BridgeError(
                 f"the vehicle is {n:.1f} m north, {e:.1f} m east of the mission origin, outside "
-                f"the {self.geo.width}x{self.geo.height} grid; fly it into the area first")
+                f"the {self.geo.width}x{self.geo.height} grid; fly it into the area first"
+            )
         self.cell = cell
         # centre on the cell: the arrival also makes the vehicle report its senses there
         self._fly(cell, from_cell=cell)
@@ -504,9 +554,21 @@ class Vehicle:
         s = self.settings
         if not (s.use_home_offset and s.setpoint_frame == "local") or self.local_offset_source:
             return
-        self.send(self.link.mav.command_long_encode(
-            self.target_system, self.target_component, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-            242.0, 0, 0, 0, 0, 0, 0))
+        self.send(
+            self.link.mav.command_long_encode(
+                self.target_system,
+                self.target_component,
+                mavlink.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                242.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
         end = time.monotonic() + s.home_timeout_s
         while self.local_offset_source is None and (now := time.monotonic()) < end:
             self.link.recv_batch(end - now)
@@ -519,12 +581,30 @@ class Vehicle:
         self.keepalive.kick()
         self.link.recv_batch(0.0)
         cur = self.cell
-        gate = check_setpoint(self.geo, self.safety, x, y, self.altitude_m, self.known_blocked,
-                              self.sensed_blocked, cur, self.settings.adjacent_only)
+        gate = check_setpoint(
+            self.geo,
+            self.safety,
+            x,
+            y,
+            self.altitude_m,
+            self.known_blocked,
+            self.sensed_blocked,
+            cur,
+            self.settings.adjacent_only,
+        )
         if not gate.allowed:
             self.gate_refusals[gate.reason] = self.gate_refusals.get(gate.reason, 0) + 1
-            return CellOutcome(cur, False, True, [], self._neighbours(cur),
-                               time.perf_counter() - t0, 0, gate.reason, False)
+            return CellOutcome(
+                cur,
+                False,
+                True,
+                [],
+                self._neighbours(cur),
+                time.perf_counter() - t0,
+                0,
+                gate.reason,
+                False,
+            )
         out = self._fly((int(x), int(y)), from_cell=cur)
         out.elapsed_s = time.perf_counter() - t0
         return out
@@ -560,8 +640,11 @@ class Vehicle:
         arrived = refused = False
         while True:
             p = self.position_ned
-            if self._pos_count != pos_before and p is not None and \
-                    (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2:
+            if (
+                self._pos_count != pos_before
+                and p is not None
+                and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
+            ):
                 arrived = True
                 break
             if self._blocked_events != blocked_before:
@@ -589,14 +672,16 @@ class Vehicle:
             if p is None or self._pos_count == pos_before:
                 raise LinkLost(
                     f"no position from the vehicle on {self.link.url} for "
-                    f"{timeout * (retries + 1):.1f} s while flying to cell {target}")
+                    f"{timeout * (retries + 1):.1f} s while flying to cell {target}"
+                )
             where = self.geo.ned_to_cell(p[0], p[1])
             if where == from_cell and where != target:
                 return self._stay(from_cell, retries, "no_progress")
             if where != target:
                 raise BridgeError(
                     f"the vehicle did not reach cell {target} after {retries} resends; it is "
-                    f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)")
+                    f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)"
+                )
         # arrived: take the senses of the new cell. The instant mock sends them just before
         # its arrival position, so everything since the setpoint counts. A moving vehicle is
         # "arrived" at the acceptance radius, still short of the centre: readings count from
@@ -622,9 +707,17 @@ class Vehicle:
                     self.sensed_blocked.add(c)
                 else:
                     self.sensed_blocked.discard(c)  # dynamic obstacles move away too
-        return CellOutcome(target, target != from_cell, False,
-                           list(self._dets_by_cell.get(target, ())), self._neighbours(target),
-                           0.0, retries, "", True)
+        return CellOutcome(
+            target,
+            target != from_cell,
+            False,
+            list(self._dets_by_cell.get(target, ())),
+            self._neighbours(target),
+            0.0,
+            retries,
+            "",
+            True,
+        )
 
     def _wait_centre(self, n: float, e: float) -> float:
         s = self.settings
@@ -644,15 +737,17 @@ class Vehicle:
         for pid in self._transit_dets:
             self._record_detection(cell, pid)
         self._transit_dets = []
-        return CellOutcome(cell, False, True, [], self._neighbours(cell), 0.0, retries, reason,
-                           True)
+        return CellOutcome(
+            cell, False, True, [], self._neighbours(cell), 0.0, retries, reason, True
+        )
 
     def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
         out = []
         for a in range(N_DIRECTIONS):
             c = neighbour_cell(cell[0], cell[1], a)
-            out.append(not self.geo.in_grid(*c) or c in self.known_blocked
-                       or c in self.sensed_blocked)
+            out.append(
+                not self.geo.in_grid(*c) or c in self.known_blocked or c in self.sensed_blocked
+            )
         return out
 
     def sense(self) -> SenseReport:
@@ -661,8 +756,12 @@ class Vehicle:
             raise BridgeError("call prepare() before sense()")
         self.keepalive.kick()
         self.link.recv_batch(0.0)
-        return SenseReport(self.cell, self._neighbours(self.cell),
-                           list(self._dets_by_cell.get(self.cell, ())), self.position_ned)
+        return SenseReport(
+            self.cell,
+            self._neighbours(self.cell),
+            list(self._dets_by_cell.get(self.cell, ())),
+            self.position_ned,
+        )
 
     def finish(self, action: str = "rtl") -> None:
         """End the flight: ``rtl`` or ``land`` (``hold`` also accepted)."""
@@ -731,8 +830,17 @@ def connect_vehicle(
             link.setup_signing(signing_key_from(signing_key))
         hb = link.wait_heartbeat(heartbeat_timeout_s, sysid)
         cls = flavour_class(flavour, int(hb.autopilot))
-        return Vehicle(link, geo, safety or SafetyLimits(), cls, settings=settings, arm=arm,
-                       known_blocked=known_blocked, tlog=writer, owns_tlog=owns)
+        return Vehicle(
+            link,
+            geo,
+            safety or SafetyLimits(),
+            cls,
+            settings=settings,
+            arm=arm,
+            known_blocked=known_blocked,
+            tlog=writer,
+            owns_tlog=owns,
+        )
     except BaseException:
         if link is not None:
             link.close()

@@ -38,9 +38,15 @@ def main() -> None:
     mock.start_in_process()
     rng = random.Random(a.seed)
     tlog = None if a.no_tlog else Path(tempfile.mkdtemp()) / "bench.tlog"
-    v = connect_vehicle(mock.url, geo, SafetyLimits(), tlog=tlog, arm=True,
-                        heartbeat_timeout_s=10.0,
-                        settings=BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5))
+    v = connect_vehicle(
+        mock.url,
+        geo,
+        SafetyLimits(),
+        tlog=tlog,
+        arm=True,
+        heartbeat_timeout_s=10.0,
+        settings=BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5),
+    )
     try:
         v.prepare(20.0)
         lat = []
@@ -56,10 +62,12 @@ def main() -> None:
                 bumps += 1
         dt = time.perf_counter() - t0
         la = np.array(lat) * 1e3
-        print(f"{a.flavour}: {a.steps} steps in {dt:.2f} s = {a.steps / dt:,.0f} cell-steps/s "
-              f"({len(lat)} moves, {bumps} bumps, retries {v.retries}); "
-              f"move latency ms: median {np.median(la):.3f} p99 {np.percentile(la, 99):.3f} "
-              f"max {la.max():.3f}; msgs in {v.link.msgs_in} out {v.link.msgs_out}")
+        print(
+            f"{a.flavour}: {a.steps} steps in {dt:.2f} s = {a.steps / dt:,.0f} cell-steps/s "
+            f"({len(lat)} moves, {bumps} bumps, retries {v.retries}); "
+            f"move latency ms: median {np.median(la):.3f} p99 {np.percentile(la, 99):.3f} "
+            f"max {la.max():.3f}; msgs in {v.link.msgs_in} out {v.link.msgs_out}"
+        )
         v.finish("land")
     finally:
         v.close()

@@ -36,22 +36,35 @@ def main() -> int:
 
         obst = np.zeros(100, dtype=np.uint8)
         obst[2 * 10 + 1] = 1  # an obstacle at (1, 2)
-        mock = MockAutopilot(GridMap(10, 10, obst, starts=[0], patients=[3 * 10 + 0]), geo,
-                             flavour=a.autopilot or "px4", instant=True)
+        mock = MockAutopilot(
+            GridMap(10, 10, obst, starts=[0], patients=[3 * 10 + 0]),
+            geo,
+            flavour=a.autopilot or "px4",
+            instant=True,
+        )
         mock.start_in_thread()
         url, arm, settings = mock.url, True, BridgeSettings(speed_mps=math.inf)
     try:
-        with connect_vehicle(url, geo, SafetyLimits(max_alt_m=50.0), flavour=a.autopilot,
-                             tlog="bridge_example.tlog", arm=arm, settings=settings) as v:
+        with connect_vehicle(
+            url,
+            geo,
+            SafetyLimits(max_alt_m=50.0),
+            flavour=a.autopilot,
+            tlog="bridge_example.tlog",
+            arm=arm,
+            settings=settings,
+        ) as v:
             print(f"connected: {v.flavour_name}, system {v.sysid}, mode {v.mode}")
             v.prepare(a.alt)
             print(f"at altitude in cell {v.cell}, mode {v.mode}")
             for cell in [(0, 1), (1, 1), (1, 2), (0, 2), (0, 3)]:
                 o = v.goto_cell(*cell)
                 what = "moved" if o.moved else f"bump ({o.reason})"
-                print(f"goto {cell}: {what}, now {o.cell}, blocked neighbours "
-                      f"{o.neighbours_blocked}, patients {o.detections}, "
-                      f"{o.elapsed_s * 1e3:.1f} ms")
+                print(
+                    f"goto {cell}: {what}, now {o.cell}, blocked neighbours "
+                    f"{o.neighbours_blocked}, patients {o.detections}, "
+                    f"{o.elapsed_s * 1e3:.1f} ms"
+                )
             v.finish("land")
             print("landing; counters:", v.counters)
     except BridgeError as e:

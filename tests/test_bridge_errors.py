@@ -20,10 +20,22 @@ def free_port(kind=socket.SOCK_DGRAM) -> int:
     return port
 
 
-@pytest.mark.parametrize("url", [
-    "", "   ", "foo", "udpin:", "udpin:127.0.0.1", "udpin:127.0.0.1:0", "udpin:127.0.0.1:70000",
-    "udpout:127.0.0.1:x", "tcp:127.0.0.1", "tcpin::5760", "http://127.0.0.1:80",
-])
+@pytest.mark.parametrize(
+    "url",
+    [
+        "",
+        "   ",
+        "foo",
+        "udpin:",
+        "udpin:127.0.0.1",
+        "udpin:127.0.0.1:0",
+        "udpin:127.0.0.1:70000",
+        "udpout:127.0.0.1:x",
+        "tcp:127.0.0.1",
+        "tcpin::5760",
+        "http://127.0.0.1:80",
+    ],
+)
 def test_malformed_urls(url):
     with pytest.raises(BridgeError) as e:
         parse_url(url)
@@ -81,8 +93,7 @@ def _sender(port, stop, autopilot=12, sysid=1, comp=1, mav_type=2):
     mav = mavlink.MAVLink(_Null(), srcSystem=sysid, srcComponent=comp)
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     while not stop.is_set():
-        s.sendto(mav.heartbeat_encode(mav_type, autopilot, 1, 0, 3).pack(mav),
-                 ("127.0.0.1", port))
+        s.sendto(mav.heartbeat_encode(mav_type, autopilot, 1, 0, 3).pack(mav), ("127.0.0.1", port))
         stop.wait(0.05)
     s.close()
 
@@ -128,10 +139,12 @@ def test_unsupported_autopilot_and_override():
         with pytest.raises(BridgeError, match="--autopilot"):
             connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=2.0)
         with pytest.raises(BridgeError, match="unknown autopilot flavour"):
-            connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=2.0,
-                            flavour="betaflight")
-        v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=2.0,
-                            flavour="ardupilot")
+            connect_vehicle(
+                f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=2.0, flavour="betaflight"
+            )
+        v = connect_vehicle(
+            f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=2.0, flavour="ardupilot"
+        )
         try:
             assert v.flavour_name == "ardupilot" and v.sysid == 1
         finally:
@@ -163,5 +176,6 @@ def test_unwritable_tlog(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(BridgeError, match="cannot write the telemetry log"):
-        connect_vehicle(f"udpin:127.0.0.1:{free_port()}", GEO, tlog=blocker / "f.tlog",
-                        heartbeat_timeout_s=0.1)
+        connect_vehicle(
+            f"udpin:127.0.0.1:{free_port()}", GEO, tlog=blocker / "f.tlog", heartbeat_timeout_s=0.1
+        )

@@ -13,8 +13,16 @@ class _Null:
         pass
 
 
-_INT_BITS = {"uint8_t": 8, "int8_t": 8, "uint16_t": 16, "int16_t": 16, "uint32_t": 32,
-             "int32_t": 32, "uint64_t": 64, "int64_t": 64}
+_INT_BITS = {
+    "uint8_t": 8,
+    "int8_t": 8,
+    "uint16_t": 16,
+    "int16_t": 16,
+    "uint32_t": 32,
+    "int32_t": 32,
+    "uint64_t": 64,
+    "int64_t": 64,
+}
 
 
 def _random_message(cls, rng):
@@ -28,7 +36,7 @@ def _random_message(cls, rng):
                 return rng.choice([0.0, rng.uniform(-1e3, 1e3)])
             bits = _INT_BITS[t]
             if t.startswith("u"):
-                return rng.choice([0, rng.randrange(2 ** bits)])
+                return rng.choice([0, rng.randrange(2**bits)])
             return rng.choice([0, rng.randrange(-(2 ** (bits - 1)), 2 ** (bits - 1))])
 
         if t == "char":
@@ -69,18 +77,24 @@ def test_every_message_type_matches_pymavlink():
 
 def _burst():
     e = mavlink.MAVLink(_Null(), 1, 1)
-    return [bytes(m.pack(e)) for m in (
-        e.distance_sensor_encode(0, 10, 1500, 500, 0, 0, 0, 0),
-        e.obstacle_distance_encode(0, 0, [1501] * 72, 5, 10, 1500, 5.0, 0.0, 12),
-        e.local_position_ned_encode(0, 1.0, 2.0, -20.0, 0, 0, 0),
-    )]
+    return [
+        bytes(m.pack(e))
+        for m in (
+            e.distance_sensor_encode(0, 10, 1500, 500, 0, 0, 0, 0),
+            e.obstacle_distance_encode(0, 0, [1501] * 72, 5, 10, 1500, 5.0, 0.0, 12),
+            e.local_position_ned_encode(0, 1.0, 2.0, -20.0, 0, 0, 0),
+        )
+    ]
 
 
 def test_datagram_of_many_frames_and_damage():
     frames = _burst()
     fast = DatagramDecoder(mavlink.MAVLink(None), mavlink)
     assert [m.get_type() for m in fast.decode(b"".join(frames))] == [
-        "DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "LOCAL_POSITION_NED"]
+        "DISTANCE_SENSOR",
+        "OBSTACLE_DISTANCE",
+        "LOCAL_POSITION_NED",
+    ]
     bad = bytearray(frames[0])
     bad[12] ^= 0x55
     got = fast.decode(bytes(bad) + frames[2])
@@ -105,7 +119,7 @@ def test_mavlink1_and_signed_frames():
     signer = mavlink.MAVLink(_Null(), 1, 1)
     signer.signing.secret_key = key
     signer.signing.sign_outgoing = True
-    signer.signing.timestamp = 10 ** 11
+    signer.signing.timestamp = 10**11
     signed = bytes(signer.heartbeat_encode(2, 12, 0, 0, 3).pack(signer))
     # no key here: accepted unchecked, as pymavlink does
     (m,) = DatagramDecoder(mavlink.MAVLink(None), mavlink).decode(signed)

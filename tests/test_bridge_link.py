@@ -21,7 +21,7 @@ def _hb_bytes(n=3):
 def _dribble(sock, data):
     # one byte at a time: every frame is split across reads
     for i in range(len(data)):
-        sock.sendall(data[i:i + 1])
+        sock.sendall(data[i : i + 1])
         time.sleep(0.001)
 
 
@@ -64,6 +64,7 @@ def test_tcpin_server():
     s.close()
     link = Link(f"tcpin:127.0.0.1:{port}")
     try:
+
         def client():
             time.sleep(0.1)
             c = socket.create_connection(("127.0.0.1", port))
@@ -86,6 +87,7 @@ def test_udpout_speaks_first():
     port = s.getsockname()[1]
     link = Link(f"udpout:127.0.0.1:{port}")
     try:
+
         def vehicle():
             data, addr = s.recvfrom(4096)  # the GCS heartbeat tells us where the bridge is
             assert data[0] == 0xFD and data[5] == 255 and data[6] == 190

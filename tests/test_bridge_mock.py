@@ -18,8 +18,9 @@ from sim.sitl.server import MockAutopilot  # noqa: E402
 W, H, CELL = 6, 5, 10.0
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
 GEO = GeoFrame(47.4, 8.5, 400.0, CELL, W, H)
-FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.5, command_timeout_s=0.5,
-                      px4_prestream_s=0.3)
+FAST = BridgeSettings(
+    speed_mps=math.inf, arrival_base_s=0.5, command_timeout_s=0.5, px4_prestream_s=0.3
+)
 
 
 def _map():
@@ -41,9 +42,16 @@ def mock(request):
 def test_flight_against_mock(mock, tmp_path):
     m, flavour = mock
     log = tmp_path / "flight.tlog"
-    v = connect_vehicle(m.url, GEO, SafetyLimits(max_alt_m=60.0), tlog=log,
-                        heartbeat_timeout_s=5.0, arm=True, settings=FAST,
-                        known_blocked={(0, 3)})
+    v = connect_vehicle(
+        m.url,
+        GEO,
+        SafetyLimits(max_alt_m=60.0),
+        tlog=log,
+        heartbeat_timeout_s=5.0,
+        arm=True,
+        settings=FAST,
+        known_blocked={(0, 3)},
+    )
     try:
         assert v.flavour_name == flavour
         v.prepare(20.0)
@@ -83,9 +91,18 @@ def test_flight_against_mock(mock, tmp_path):
     assert any(r.direction == "in" and r.msg.get_type() == "NAMED_VALUE_INT" for r in recs)
     assert len(recs) == v.link.msgs_in + v.link.msgs_out  # every message, both directions
     if flavour == "px4" and MAVLOGDUMP.exists():
-        out = subprocess.run([sys.executable, str(MAVLOGDUMP), "--types",
-                              "SET_POSITION_TARGET_LOCAL_NED,NAMED_VALUE_INT", str(log)],
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            [
+                sys.executable,
+                str(MAVLOGDUMP),
+                "--types",
+                "SET_POSITION_TARGET_LOCAL_NED,NAMED_VALUE_INT",
+                str(log),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert out.returncode == 0, out.stderr
         assert "PATIENT" in out.stdout and "type_mask : 2552" in out.stdout
 
@@ -132,8 +149,7 @@ def test_ardupilot_global_frame_against_mock():
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_real_time_mock(flavour):
     # the mock flies at 25 m/s between 10 m cells (0.4 s a cell) and climbs at 10 m/s
-    m = MockAutopilot(_map(), GEO, flavour=flavour, instant=False, speed_mps=25.0,
-                      climb_mps=10.0)
+    m = MockAutopilot(_map(), GEO, flavour=flavour, instant=False, speed_mps=25.0, climb_mps=10.0)
     m.start_in_thread()
     # a moving vehicle is "arrived" inside the acceptance radius, before the cell centre where
     # the mock's detector and sensors report: the bridge waits for the centre (no dwell needed)

@@ -27,8 +27,16 @@ class FakeAutopilot(threading.Thread):
     """Instant grid vehicle: follows setpoints in its setpoint mode, refuses obstacles with
     STATUSTEXT "target blocked", reports senses then position at arrival (INTERFACES.md)."""
 
-    def __init__(self, port, flavour, obstacles=(), patients=None, drop_setpoints=0,
-                 local_origin=(0.0, 0.0), start=(0, 0)):
+    def __init__(
+        self,
+        port,
+        flavour,
+        obstacles=(),
+        patients=None,
+        drop_setpoints=0,
+        local_origin=(0.0, 0.0),
+        start=(0, 0),
+    ):
         super().__init__(daemon=True)
         self.port, self.flavour = port, flavour
         self.obstacles = set(obstacles)
@@ -62,8 +70,20 @@ class FakeAutopilot(threading.Thread):
 
     def home(self):
         lat, lon, _ = GEO.ned_to_global(self.origin[0] + 3.0, self.origin[1] + 4.0)
-        self.send(self.mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                                0, 3.0, 4.0, 0.0, [1, 0, 0, 0], 0, 0, 0))
+        self.send(
+            self.mav.home_position_encode(
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                0,
+                3.0,
+                4.0,
+                0.0,
+                [1, 0, 0, 0],
+                0,
+                0,
+                0,
+            )
+        )
 
     def senses(self):
         x, y = GEO.ned_to_cell(self.pos[0], self.pos[1])
@@ -85,8 +105,11 @@ class FakeAutopilot(threading.Thread):
         if t == "COMMAND_LONG":
             self.commands.append(m.command)
             if m.command == 176:  # DO_SET_MODE
-                self.mode = int(m.param2) if self.flavour == "ardupilot" else \
-                    (int(m.param2) << 16) | (int(m.param3) << 24)
+                self.mode = (
+                    int(m.param2)
+                    if self.flavour == "ardupilot"
+                    else (int(m.param2) << 16) | (int(m.param3) << 24)
+                )
                 self.ack(176)
             elif m.command == 400:
                 self.armed = m.param1 == 1
@@ -105,8 +128,9 @@ class FakeAutopilot(threading.Thread):
             self.heartbeat()
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             self.setpoints += 1
-            following = (self.mode == 4) if self.flavour == "ardupilot" else \
-                (self.mode == PX4_OFFBOARD)
+            following = (
+                (self.mode == 4) if self.flavour == "ardupilot" else (self.mode == PX4_OFFBOARD)
+            )
             if not following:
                 return
             if self.drop_setpoints > 0:
@@ -155,8 +179,13 @@ def free_port():
     return p
 
 
-FAST = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, max_retries=2,
-                      command_timeout_s=0.3, px4_prestream_s=0.2)
+FAST = BridgeSettings(
+    speed_mps=math.inf,
+    arrival_base_s=0.3,
+    max_retries=2,
+    command_timeout_s=0.3,
+    px4_prestream_s=0.2,
+)
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
@@ -165,9 +194,16 @@ def flight(request, tmp_path):
     ap = FakeAutopilot(port, request.param, obstacles={(2, 1)}, patients={(1, 2): 5})
     ap.start()
     log = tmp_path / "f.tlog"
-    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, SafetyLimits(max_alt_m=60.0),
-                        tlog=log, heartbeat_timeout_s=3.0, arm=True, settings=FAST,
-                        known_blocked={(0, 2)})
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}",
+        GEO,
+        SafetyLimits(max_alt_m=60.0),
+        tlog=log,
+        heartbeat_timeout_s=3.0,
+        arm=True,
+        settings=FAST,
+        known_blocked={(0, 2)},
+    )
     yield v, ap, log
     v.close()
     ap.stop()
@@ -218,8 +254,13 @@ def test_flight(flight):
     kinds_out = {r.msg.get_type() for r in recs if r.direction == "out"}
     kinds_in = {r.msg.get_type() for r in recs if r.direction == "in"}
     assert {"HEARTBEAT", "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds_out
-    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "DISTANCE_SENSOR", "NAMED_VALUE_INT",
-            "COMMAND_ACK"} <= kinds_in
+    assert {
+        "HEARTBEAT",
+        "LOCAL_POSITION_NED",
+        "DISTANCE_SENSOR",
+        "NAMED_VALUE_INT",
+        "COMMAND_ACK",
+    } <= kinds_in
     sp = [r.msg for r in recs if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert {m.type_mask for m in sp} == {0x9F8 if ap.flavour == "px4" else 0xDF8}
     assert {m.coordinate_frame for m in sp} == {1}
@@ -252,10 +293,15 @@ def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):
     port = free_port()
     ap = FakeAutopilot(port, "px4")
     ap.start()
-    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3,
-                       px4_prestream_s=0.3)
-    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, tlog=tmp_path / "p.tlog",
-                        heartbeat_timeout_s=3.0, arm=True, settings=s)
+    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3, px4_prestream_s=0.3)
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}",
+        GEO,
+        tlog=tmp_path / "p.tlog",
+        heartbeat_timeout_s=3.0,
+        arm=True,
+        settings=s,
+    )
     try:
         v.prepare(15.0)
         v.goto_cell(1, 0)
@@ -271,10 +317,12 @@ def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):
         v.close()
         ap.stop()
     recs = list(read_tlog(tmp_path / "p.tlog"))
-    first_mode_cmd = next(i for i, r in enumerate(recs)
-                          if r.msg.get_type() == "COMMAND_LONG" and r.msg.command == 176)
-    before = [r for r in recs[:first_mode_cmd]
-              if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    first_mode_cmd = next(
+        i for i, r in enumerate(recs) if r.msg.get_type() == "COMMAND_LONG" and r.msg.command == 176
+    )
+    before = [
+        r for r in recs[:first_mode_cmd] if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    ]
     assert len(before) >= 5  # setpoints streamed before OFFBOARD was asked for
 
 
@@ -282,8 +330,9 @@ def test_ardupilot_takeoff_command(tmp_path):
     port = free_port()
     ap = FakeAutopilot(port, "ardupilot")
     ap.start()
-    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True,
-                        settings=FAST)
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
+    )
     try:
         v.prepare(12.0)
         cmds = [c for c in ap.commands if c != 512]  # 512: REQUEST_MESSAGE HOME_POSITION
@@ -316,8 +365,9 @@ def test_local_frame_placed_by_home_position(flavour):
     port = free_port()
     ap = FakeAutopilot(port, flavour, local_origin=(23.0, 31.0), start=(3, 2))
     ap.start()
-    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True,
-                        settings=FAST)
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
+    )
     try:
         v.prepare(10.0)
         assert v.local_offset == pytest.approx((23.0, 31.0), abs=0.02)
@@ -336,8 +386,9 @@ def test_ardupilot_hold_when_planner_stalls():
     ap = FakeAutopilot(port, "ardupilot")
     ap.start()
     s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3)
-    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True,
-                        settings=s)
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=s
+    )
     try:
         v.prepare(15.0)
         v.goto_cell(1, 0)

@@ -81,10 +81,18 @@ def test_in_area_margin():
     assert g.in_area(25.0, 35.0) and not g.in_area(25.0, 35.1)
 
 
-@pytest.mark.parametrize("bad", [
-    dict(lat0=95.0), dict(cell_m=0.0), dict(cell_m=-1.0), dict(width=0), dict(height=-2),
-    dict(lon0=float("nan")), dict(heading_deg=float("inf")),
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(lat0=95.0),
+        dict(cell_m=0.0),
+        dict(cell_m=-1.0),
+        dict(width=0),
+        dict(height=-2),
+        dict(lon0=float("nan")),
+        dict(heading_deg=float("inf")),
+    ],
+)
 def test_validation(bad):
     args = dict(lat0=45.0, lon0=7.0, alt0_m=0.0, cell_m=10.0, width=5, height=5)
     args.update(bad)

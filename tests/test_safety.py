@@ -31,8 +31,9 @@ def test_allowed_and_refused():
     assert check_setpoint(G, L, 1, 1, float("nan")).reason == ABOVE_MAX_ALT
     assert check_setpoint(G, L, 1, 1, 30.0, known_blocked={(1, 1)}).reason == KNOWN_BLOCKED
     assert check_setpoint(G, L, 1, 1, 30.0, sensed_blocked={(1, 1)}).reason == SENSED_BLOCKED
-    assert check_setpoint(G, L, 3, 3, 30.0, current=(1, 1), adjacent_only=True).reason == \
-        NOT_ADJACENT
+    assert (
+        check_setpoint(G, L, 3, 3, 30.0, current=(1, 1), adjacent_only=True).reason == NOT_ADJACENT
+    )
     assert check_setpoint(G, L, 1, 2, 30.0, current=(1, 1), adjacent_only=True)
 
 
@@ -41,10 +42,17 @@ def test_gate_is_pure():
     assert check_setpoint(*args) == check_setpoint(*args)
 
 
-@pytest.mark.parametrize("bad", [
-    dict(geofence_margin_m=-1.0), dict(max_alt_m=float("nan")), dict(link_loss_action="panic"),
-    dict(battery_reserve_pct=101.0), dict(link_timeout_s=0.0), dict(min_alt_m=200.0),
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(geofence_margin_m=-1.0),
+        dict(max_alt_m=float("nan")),
+        dict(link_loss_action="panic"),
+        dict(battery_reserve_pct=101.0),
+        dict(link_timeout_s=0.0),
+        dict(min_alt_m=200.0),
+    ],
+)
 def test_limits_validation(bad):
     with pytest.raises(ValueError):
         SafetyLimits(**bad)
@@ -54,16 +62,23 @@ def test_limits_defaults():
     s = SafetyLimits()
     assert s.link_loss_action == "rtl" and s.max_alt_m > 0
 
+
 _cells = st.tuples(st.integers(-3, 40), st.integers(-3, 40))
 
 
 @settings(max_examples=300, deadline=None)
 @given(
-    w=st.integers(1, 30), h=st.integers(1, 30), cell=st.floats(0.5, 50.0),
-    heading=st.floats(0.0, 360.0), margin=st.floats(0.0, 30.0), max_alt=st.floats(1.0, 150.0),
-    x=st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=True), st.none(), st.text()),
-    y=st.integers(-50, 50), alt=st.floats(allow_nan=True, allow_infinity=True),
-    known=st.sets(_cells, max_size=20), sensed=st.sets(_cells, max_size=20),
+    w=st.integers(1, 30),
+    h=st.integers(1, 30),
+    cell=st.floats(0.5, 50.0),
+    heading=st.floats(0.0, 360.0),
+    margin=st.floats(0.0, 30.0),
+    max_alt=st.floats(1.0, 150.0),
+    x=st.one_of(st.integers(-(10**6), 10**6), st.floats(allow_nan=True), st.none(), st.text()),
+    y=st.integers(-50, 50),
+    alt=st.floats(allow_nan=True, allow_infinity=True),
+    known=st.sets(_cells, max_size=20),
+    sensed=st.sets(_cells, max_size=20),
 )
 def test_gate_property(w, h, cell, heading, margin, max_alt, x, y, alt, known, sensed):
     geo = GeoFrame(10.0, 20.0, 0.0, cell, w, h, heading_deg=heading)

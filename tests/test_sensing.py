@@ -39,8 +39,9 @@ def ds(orientation, dist_cm, sid=0):
 
 
 def od(distances, frame=12, inc=5, offset=0.0, inc_f=0.0):
-    m = VEH.obstacle_distance_encode(0, 0, distances, inc, 10, int(150 * CELL), inc_f, offset,
-                                     frame)
+    m = VEH.obstacle_distance_encode(
+        0, 0, distances, inc, 10, int(150 * CELL), inc_f, offset, frame
+    )
     return _decode(VEH, m)
 
 
@@ -62,8 +63,10 @@ def test_distance_sensor_facing_heading(orientation, action):
     assert parse_distance_sensor(blocked, CELL, 0.0, 0.0) == (action, True)
     assert parse_distance_sensor(free, CELL, 0.0, 0.0) == (action, False)
     # exactly one cell away is not the neighbour
-    assert parse_distance_sensor(ds(orientation, int(100 * CELL)), CELL, 0.0, 0.0) == (action,
-                                                                                       False)
+    assert parse_distance_sensor(ds(orientation, int(100 * CELL)), CELL, 0.0, 0.0) == (
+        action,
+        False,
+    )
 
 
 def test_distance_sensor_heading_and_yaw():

@@ -25,12 +25,18 @@ def _packets():
     return [
         ("out", gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs)),
         ("in", veh.heartbeat_encode(2, 12, 129, 0x60000, 4).pack(veh)),
-        ("out", gcs.set_position_target_local_ned_encode(
-            5, 1, 1, 1, 0x9F8, 10.0, 20.0, -30.0, 0, 0, 0, 0, 0, 0, 0.5, 0).pack(gcs)),
+        (
+            "out",
+            gcs.set_position_target_local_ned_encode(
+                5, 1, 1, 1, 0x9F8, 10.0, 20.0, -30.0, 0, 0, 0, 0, 0, 0, 0.5, 0
+            ).pack(gcs),
+        ),
         ("in", veh.local_position_ned_encode(6, 10.0, 20.0, -30.0, 0, 0, 0).pack(veh)),
         ("in", det.named_value_int_encode(7, b"PATIENT", 2).pack(det)),
-        ("in", veh.obstacle_distance_encode(0, 0, [65535] * 72, 5, 10, 1500, 0.0, 0.0, 12)
-         .pack(veh)),
+        (
+            "in",
+            veh.obstacle_distance_encode(0, 0, [65535] * 72, 5, 10, 1500, 0.0, 0.0, 12).pack(veh),
+        ),
     ]
 
 
@@ -50,8 +56,13 @@ def test_round_trip_and_direction(tmp_path):
     assert r.error is None and r.error_offset is None
     assert [x.direction for x in recs] == [d for d, _ in pk]
     assert [x.msg.get_type() for x in recs] == [
-        "HEARTBEAT", "HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED",
-        "NAMED_VALUE_INT", "OBSTACLE_DISTANCE"]
+        "HEARTBEAT",
+        "HEARTBEAT",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "LOCAL_POSITION_NED",
+        "NAMED_VALUE_INT",
+        "OBSTACLE_DISTANCE",
+    ]
     assert recs[4].msg.name == "PATIENT" and recs[4].msg.value == 2
     assert recs[1].timestamp_us == 1_700_000_000_001_000
     t, direction, msg = recs[2]
@@ -126,10 +137,20 @@ def test_mavlogdump_reads_it(tmp_path):
     p = tmp_path / "d.tlog"
     _write(p)
     env = dict(os.environ, MAVLINK20="1")
-    out = subprocess.run([sys.executable, str(MAVLOGDUMP), str(p)], capture_output=True,
-                         text=True, env=env, timeout=60)
+    out = subprocess.run(
+        [sys.executable, str(MAVLOGDUMP), str(p)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
-    for name in ("HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED",
-                 "NAMED_VALUE_INT", "OBSTACLE_DISTANCE"):
+    for name in (
+        "HEARTBEAT",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "LOCAL_POSITION_NED",
+        "NAMED_VALUE_INT",
+        "OBSTACLE_DISTANCE",
+    ):
         assert name in out.stdout
     assert "PATIENT" in out.stdout

@@ -8,8 +8,10 @@ from bridge.flavours.base import Flavour, KeepAlive
 from bridge.flavours.px4 import PX4
 
 FLAVOURS: dict[str, type[Flavour]] = {"px4": PX4, "ardupilot": ArduPilot}
-BY_AUTOPILOT_ID: dict[int, type[Flavour]] = {PX4.autopilot_id: PX4,
-                                              ArduPilot.autopilot_id: ArduPilot}
+BY_AUTOPILOT_ID: dict[int, type[Flavour]] = {
+    PX4.autopilot_id: PX4,
+    ArduPilot.autopilot_id: ArduPilot,
+}
 
 
 def flavour_class(name: str | None, autopilot_id: int) -> type[Flavour]:
@@ -30,5 +32,12 @@ def flavour_class(name: str | None, autopilot_id: int) -> type[Flavour]:
     return cls
 
 
-__all__ = ["ArduPilot", "BY_AUTOPILOT_ID", "FLAVOURS", "Flavour", "KeepAlive", "PX4",
-           "flavour_class"]
+__all__ = [
+    "ArduPilot",
+    "BY_AUTOPILOT_ID",
+    "FLAVOURS",
+    "Flavour",
+    "KeepAlive",
+    "PX4",
+    "flavour_class",
+]

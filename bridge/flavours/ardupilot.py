@@ -35,9 +35,23 @@ class ArduPilot(Flavour):
     name: ClassVar[str] = "ardupilot"
     autopilot_id: ClassVar[int] = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
     modes: ClassVar[dict[str, int]] = {
-        "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
-        "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
-        "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,
+        "STABILIZE": 0,
+        "ACRO": 1,
+        "ALT_HOLD": 2,
+        "AUTO": 3,
+        "GUIDED": 4,
+        "LOITER": 5,
+        "RTL": 6,
+        "CIRCLE": 7,
+        "LAND": 9,
+        "DRIFT": 11,
+        "SPORT": 13,
+        "FLIP": 14,
+        "AUTOTUNE": 15,
+        "POSHOLD": 16,
+        "BRAKE": 17,
+        "THROW": 18,
+        "SMART_RTL": 21,
     }
     setpoint_mode: ClassVar[str] = "GUIDED"
     hold_mode: ClassVar[str] = "LOITER"
@@ -47,15 +61,42 @@ class ArduPilot(Flavour):
         if h.settings.setpoint_frame == "global":
             lat, lon, _ = h.geo.ned_to_global(north, east, down)
             return h.link.mav.set_position_target_global_int_encode(
-                h.time_boot_ms(), h.target_system, h.target_component,
-                MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, TYPE_MASK_POS,
-                int(round(lat * 1e7)), int(round(lon * 1e7)), -down,
-                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                h.time_boot_ms(),
+                h.target_system,
+                h.target_component,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                TYPE_MASK_POS,
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                -down,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
         ln, le = h.to_vehicle_ne(north, east)  # mission frame -> vehicle's local frame
         return h.link.mav.set_position_target_local_ned_encode(
-            h.time_boot_ms(), h.target_system, h.target_component,
-            MAV_FRAME_LOCAL_NED, TYPE_MASK_POS,
-            ln, le, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            h.time_boot_ms(),
+            h.target_system,
+            h.target_component,
+            MAV_FRAME_LOCAL_NED,
+            TYPE_MASK_POS,
+            ln,
+            le,
+            down,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
 
     def on_planner_stall(self) -> None:
         # position targets never time out: replace the last one by the current position
@@ -80,10 +121,12 @@ class ArduPilot(Flavour):
         if abs(alt_now - altitude_m) <= tol:
             return
         if alt_now < ON_GROUND_M:
-            h.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0,
-                      float(altitude_m))
+            h.command(
+                mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0, float(altitude_m)
+            )
         else:
             # already flying: takeoff would be refused; climb or descend with a setpoint
             self.send_setpoint(n, e, -altitude_m, h.geo.yaw_rad)
-        h.wait_altitude(altitude_m, climb_timeout_s(altitude_m, h.settings.climb_mps,
-                                                    h.settings.arrival_base_s))
+        h.wait_altitude(
+            altitude_m, climb_timeout_s(altitude_m, h.settings.climb_mps, h.settings.arrival_base_s)
+        )

@@ -55,8 +55,9 @@ class Flavour:
             return
         p1, p2, p3 = self.set_mode_params(mode)
         self.host.command(mavlink.MAV_CMD_DO_SET_MODE, p1, p2, p3)
-        self.host.wait_until(lambda: self.host.custom_mode == want, timeout_s,
-                             f"the heartbeat to show mode {mode}")
+        self.host.wait_until(
+            lambda: self.host.custom_mode == want, timeout_s, f"the heartbeat to show mode {mode}"
+        )
 
     # -- arming ---------------------------------------------------------------------------------
 

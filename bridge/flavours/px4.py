@@ -63,17 +63,32 @@ class PX4(Flavour):
     def set_mode_params(self, mode: str) -> tuple[float, float, float]:
         cm = self.modes[mode]
         # as MAVSDK does with PX4: the armed bit mirrors the current state, never changes it
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED
-                                                    if self.host.armed else 0)
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            MAV_MODE_FLAG_SAFETY_ARMED if self.host.armed else 0
+        )
         return (float(base), float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF))
 
     def setpoint_message(self, north: float, east: float, down: float, yaw_rad: float) -> Any:
         h = self.host
         ln, le = h.to_vehicle_ne(north, east)  # mission frame -> vehicle's local frame
         return h.link.mav.set_position_target_local_ned_encode(
-            h.time_boot_ms(), h.target_system, h.target_component,
-            mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_YAW,
-            ln, le, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rad, 0.0)
+            h.time_boot_ms(),
+            h.target_system,
+            h.target_component,
+            mavlink.MAV_FRAME_LOCAL_NED,
+            TYPE_MASK_POS_YAW,
+            ln,
+            le,
+            down,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            yaw_rad,
+            0.0,
+        )
 
     def send_setpoint(self, north: float, east: float, down: float, yaw_rad: float) -> None:
         msg = self.setpoint_message(north, east, down, yaw_rad)
@@ -93,13 +108,16 @@ class PX4(Flavour):
         # user guide, Offboard mode): stream for px4_prestream_s before asking for the mode
         start = self.stream.sent_setpoints
         t_end = time.monotonic() + h.settings.px4_prestream_s
-        h.wait_until(lambda: self.stream.sent_setpoints - start >= 3
-                     and time.monotonic() >= t_end,
-                     h.settings.px4_prestream_s + 2.0, "the setpoint stream to start")
+        h.wait_until(
+            lambda: self.stream.sent_setpoints - start >= 3 and time.monotonic() >= t_end,
+            h.settings.px4_prestream_s + 2.0,
+            "the setpoint stream to start",
+        )
         self.set_mode("OFFBOARD")
         self.ensure_armed(arm)
-        h.wait_altitude(altitude_m, climb_timeout_s(altitude_m, h.settings.climb_mps,
-                                                    h.settings.arrival_base_s))
+        h.wait_altitude(
+            altitude_m, climb_timeout_s(altitude_m, h.settings.climb_mps, h.settings.arrival_base_s)
+        )
 
     def finish(self, action: str) -> None:
         try:
