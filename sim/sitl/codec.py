@@ -217,42 +217,37 @@ class Counts:
 
 
 def parse_frames(data: bytes, counts: Counts | None = None) -> list[Frame]:
-    """All valid frames in one datagram. Garbage is skipped byte by byte up to the next magic
-    byte; frames with an unknown message id (no CRC extra to check) or a bad CRC are dropped."""
+    """All valid frames in one datagram. Anything that is not a whole frame with a known id, known
+    incompat flags and a good CRC is skipped one byte at a time (and counted)."""
     out: list[Frame] = []
     i = 0
     n = len(data)
     while i < n:
         b = data[i]
-        if b == 0xFD:
-            if n - i < 12:
-                break
+        end = -1
+        if b == 0xFD and n - i >= 12:
             plen, incompat, _compat, seq, sysid, compid, lo, hi = _HDR2.unpack_from(data, i + 1)
             msgid = lo | (hi << 16)
             signed = bool(incompat & 1)
             end = i + 10 + plen + 2 + (13 if signed else 0)
             hdr_end = i + 10
-        elif b == 0xFE:
-            if n - i < 8:
-                break
+            if incompat & 0xFE:  # an incompat flag we do not know: the frame must be dropped
+                msgid = -1
+        elif b == 0xFE and n - i >= 8:
             plen, seq, sysid, compid, msgid = _HDR1.unpack_from(data, i + 1)
             signed = False
             end = i + 6 + plen + 2
             hdr_end = i + 6
-        else:
+        cls = mavlink.mavlink_map.get(msgid) if 0 < end <= n else None
+        if cls is None:
+            # not a frame start (garbage, a cut-off frame, an unknown id): step one byte, so a
+            # good frame right behind a stray magic byte is still found
+            if counts is not None:
+                if 0 < end <= n:
+                    counts.unknown += 1
+                else:
+                    counts.garbage += 1
             i += 1
-            if counts is not None:
-                counts.garbage += 1
-            continue
-        if end > n:
-            if counts is not None:
-                counts.garbage += n - i
-            break
-        cls = mavlink.mavlink_map.get(msgid)
-        if cls is None or (b == 0xFD and incompat & 0xFE):  # unknown id or incompat flag: drop
-            if counts is not None:
-                counts.unknown += 1
-            i = end
             continue
         crc_at = hdr_end + plen
         chk = data[i + 1 : crc_at] + bytes((cls.crc_extra,))
