@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import ardupilotmega as ml  # noqa: E402
@@ -61,3 +63,13 @@ def test_parser_handles_v1_truncation_garbage_and_flags():
     assert msgs[0].param1 == 1.0 and frames[0].sysid == 255 and frames[0].compid == 190
     assert c.garbage >= 5 and c.unknown == 1 and c.frames == 2
     assert len(v2) < 12 + 33  # MAVLink 2 truncated the trailing zero bytes
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=80), st.binary(max_size=80), st.integers(0, 255))
+def test_good_frames_survive_any_garbage_around_them(before, after, seq):
+    enc = Encoder(255, 190)
+    enc.seq = seq
+    good = enc.msg("COMMAND_LONG", 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    frames = parse_frames(before + good + after)
+    assert any(f.raw == good for f in frames)
