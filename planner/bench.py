@@ -15,6 +15,8 @@ What is measured (one row per learner x grid x SR):
 - One warm-up run compiles (or loads) the loop, then ``steps`` env-steps are timed, ``repeats``
   times (the same seeded run); the best rate is reported (the machine is shared: the best run is
   the least disturbed one) next to the median.
+- Rates are wall-clock (``steps_per_s``) and per CPU second of the process
+  (``steps_per_cpu_s``): on a shared machine the second is the steadier "one core" figure.
 - ``stress`` rows: Sarsa(lambda) with ``q_init = 1`` so the TD error is non-zero on almost every
   step and the trace list is walked every step (the lazy zero-TD skip never fires): the worst
   case of the sparse traces.
@@ -77,11 +79,14 @@ def _measure(case: BenchCase) -> dict[str, Any]:
     m = dist.sample_seeded(case.seed, 0)
     run_environment(m, case.learner, settings, sr=sr, seed=case.seed, n_episodes=2)  # warm-up
     n_episodes = max(1, case.steps // 200)
-    runs = []
+    runs, cpu_runs = [], []
     for _ in range(case.repeats):  # the same run again: the best one is the least disturbed
+        c0 = time.process_time()
         res = run_environment(m, case.learner, settings, sr=sr, seed=case.seed,
                               n_episodes=n_episodes)  # fmt: skip
+        cpu = time.process_time() - c0
         runs.append(res.steps_per_s)
+        cpu_runs.append(res.total_steps / cpu if cpu > 0 else float("inf"))
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
         "learner": case.learner,
@@ -92,6 +97,7 @@ def _measure(case: BenchCase) -> dict[str, Any]:
         "seconds": res.elapsed_s,
         "steps_per_s": max(runs),
         "steps_per_s_median": float(np.median(runs)),
+        "steps_per_cpu_s": max(cpu_runs),
         "mean_env_return": float(np.mean(res.metrics["env_return"])),
         "peak_rss_mb": rss_kb / 1024.0,
         "learner_state_mb": _state_mb(res.learner.state) + (sr.h.nbytes / 2**20 if sr else 0.0),
@@ -126,6 +132,7 @@ def _cold_start() -> dict[str, Any]:
         "import_s": t_import,
         "loop_ready_s": t_loop,
         "total_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time(),  # of the whole child: what the JIT cost, load aside
     }
 
 

@@ -48,20 +48,24 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def format_table(result: dict[str, Any]) -> str:
     from planner.learners import PAPER_NAMES
 
-    lines = [f"{'learner':<24} {'grid':>10} {'M env-steps/s':>14} {'peak MB':>8} {'state MB':>9}"]
+    lines = [
+        f"{'learner':<24} {'grid':>10} {'M env-steps/s':>14} {'per CPU-s':>10} {'peak MB':>8} "
+        f"{'state MB':>9}"
+    ]
     for r in result["rows"]:
         name = PAPER_NAMES[r["learner"]][1 if r["sr"] else 0]
         if r["stress"]:
             name += " stress"
         lines.append(
             f"{name:<24} {r['grid']:>10} {r['steps_per_s'] / 1e6:>14.2f} "
+            f"{r.get('steps_per_cpu_s', float('nan')) / 1e6:>10.2f} "
             f"{r['peak_rss_mb']:>8.0f} {r['learner_state_mb']:>9.1f}"
         )
     cold = result.get("cold_start")
     if cold:
         lines.append(
-            f"cold start (empty JIT cache): {cold['total_s']:.1f} s "
-            f"(import {cold['import_s']:.1f} s)"
+            f"cold start (empty JIT cache): {cold['total_s']:.1f} s wall, "
+            f"{cold.get('cpu_s', float('nan')):.1f} s CPU (import {cold['import_s']:.1f} s)"
         )
     lines.append("stress: q_init = 1, non-zero TD error nearly every step (trace list walked)")
     return "\n".join(lines)

@@ -21,5 +21,7 @@ from __future__ import annotations
 from numba import njit
 
 kernel = njit(cache=True, _nrt=False)
+# Small helpers, inlined into their callers at numba IR level: fewer compile units, less JIT.
+helper = njit(cache=True, inline="always", _nrt=False)
 # The compiled loop itself (the same flags; a separate name for readers).
 loop_kernel = njit(cache=True, _nrt=False)

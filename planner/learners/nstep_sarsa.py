@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.learners.jit import kernel
+from planner.learners.jit import helper, kernel
 from planner.learners.policy import egreedy
 from planner.learners.settings import (
     IP_N,
@@ -28,7 +28,7 @@ from planner.learners.settings import (
 )
 
 
-@kernel
+@helper
 def _update_oldest(q: np.ndarray, p: np.ndarray, iv: np.ndarray, nb_s: np.ndarray,
                    nb_a: np.ndarray, nb_r: np.ndarray, boot: float) -> None:  # fmt: skip
     """Update the oldest buffered pair towards its discounted buffered rewards plus

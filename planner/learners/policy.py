@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.learners.jit import kernel
+from planner.learners.jit import helper, kernel
 from planner.learners.settings import DEC_ACTION, DEC_EXPLORED, DEC_Q0, DEC_TIE, DEC_U
 from sim.rng import randint, uniform
 
 
-@kernel
+@helper
 def greedy_value(q: np.ndarray, s: int) -> float:
     """``max_a Q(s, a)``."""
     b = s * 4

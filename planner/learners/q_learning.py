@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.learners.jit import kernel
+from planner.learners.jit import helper, kernel
 from planner.learners.policy import egreedy, greedy_value
 from planner.learners.settings import IV_A, IV_S, P_ALPHA, P_EPS, P_GAMMA
 
 
-@kernel
+@helper
 def q_update(q: np.ndarray, sa: int, r: float, s2: int, terminal: bool, alpha: float,
              gamma: float) -> None:  # fmt: skip
     """The Q-learning update of one pair (shared with Dyna-Q's real and simulated steps)."""

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.learners.jit import kernel
+from planner.learners.jit import helper, kernel
 from planner.learners.settings import FV_SCALE, IV_NTR
 
 _TINY_SCALE = 1e-150  # renormalise well before 1/scale could overflow
@@ -41,7 +41,7 @@ def trace_reset(tr_sa: np.ndarray, tr_pos: np.ndarray, iv: np.ndarray, fv: np.nd
     fv[FV_SCALE] = 1.0
 
 
-@kernel
+@helper
 def _drop(i: int, tr_sa: np.ndarray, tr_e: np.ndarray, tr_pos: np.ndarray, iv: np.ndarray) -> None:
     """Remove slot ``i`` (the last slot moves into it)."""
     last = iv[IV_NTR] - 1
@@ -53,7 +53,7 @@ def _drop(i: int, tr_sa: np.ndarray, tr_e: np.ndarray, tr_pos: np.ndarray, iv: n
     iv[IV_NTR] = last
 
 
-@kernel
+@helper
 def trace_prune(
     tr_sa: np.ndarray, tr_e: np.ndarray, tr_pos: np.ndarray, iv: np.ndarray, fv: np.ndarray,
     cutoff: float,
@@ -119,7 +119,7 @@ def trace_sweep(
     fv[FV_SCALE] = 1.0
 
 
-@kernel
+@helper
 def trace_decay(
     gl: float, tr_sa: np.ndarray, tr_e: np.ndarray, tr_pos: np.ndarray, iv: np.ndarray,
     fv: np.ndarray, cutoff: float,
