@@ -8,7 +8,7 @@
   are owned by the caller for the whole call. With reference counting on, numba emitted an
   ``NRT_incref``/``NRT_decref`` pair (an atomic operation each) per array argument of every
   kernel call, about 250 ns a step with the 18 state arrays: 5 to 15 times the cost of the step
-  itself (measured while building this; ``benchmarks/`` reproduces the figures).
+  itself (measured while building this, with a copy of the loop compiled both ways).
 - Kernels are not inlined at numba IR level (``inline="always"`` on all of them made the loop
   40 % faster on 20x20 but doubled the cold compile to 13 s); LLVM still inlines small ones.
   Small leaf helpers are (``helper``): fewer compile units, a shorter cold start.
