@@ -192,6 +192,8 @@ class KnowledgeBase:
             "meta": np.array(json.dumps(meta)),
         }
         directory = path.parent if str(path.parent) else Path(".")
+        if not directory.is_dir():
+            raise user_error(str(path), "file", f"directory {str(directory)!r} does not exist")
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
         try:
             with os.fdopen(fd, "wb") as f:

@@ -66,6 +66,11 @@ def test_save_is_atomic_and_leaves_no_temporary(tmp_path: Path, monkeypatch) -> 
     assert sorted(os.listdir(tmp_path)) == ["kb.npz"]
 
 
+def test_save_into_a_missing_directory_is_a_user_error(tmp_path: Path) -> None:
+    with pytest.raises(UserError, match="does not exist"):
+        KnowledgeBase(20, 20).save(tmp_path / "missing" / "kb.npz")
+
+
 def test_wrong_grid_size_names_the_file(tmp_path: Path) -> None:
     p = tmp_path / "kb.npz"
     KnowledgeBase(20, 20, [traj(0)]).save(p)

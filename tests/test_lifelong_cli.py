@@ -46,6 +46,8 @@ def test_pretrain_errors_are_one_line_exit_2(tmp_path: Path, capsys) -> None:
     assert main(["pretrain", "--envs", "1", "--out", str(bad), "--append", *TINY]) == 2
     assert "corrupt" in capsys.readouterr().err
     assert main(["pretrain", "--envs", "0", "--out", str(tmp_path / "x.npz"), *TINY]) == 2
+    assert main(["pretrain", "--envs", "1", "--out", str(tmp_path / "no" / "x.npz"), *TINY]) == 2
+    assert "does not exist" in capsys.readouterr().err
     assert main(["pretrain", "--envs", "1", "--out", str(tmp_path / "y.npz"),
                  "--width", "3", "--height", "3", "--obstacles", "50", "--quiet"]) == 2  # fmt: skip
 

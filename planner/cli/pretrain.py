@@ -84,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
     out = args.out
     if os.path.exists(out) and not args.append:
         raise user_error(out, "file", "exists; pass --append to add to it, or choose another --out")
+    out_dir = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(out_dir):
+        raise user_error(out, "file", f"directory {out_dir!r} does not exist")
     kb = KnowledgeBase.load_or_new(out, args.width, args.height)
     for other in args.merge:
         kb.merge(KnowledgeBase.load(other, args.width, args.height), source=other)
