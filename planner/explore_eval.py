@@ -107,6 +107,72 @@ def fly_explorer(
                         path if record_path else None, agent, order)  # fmt: skip
 
 
+def run_explorer_environment(
+    gridmap: GridMap,
+    sr: Any = None,
+    seed: int = 0,
+    n_episodes: int = 200,
+    max_steps: int = 200,
+    protocol: str = "paper",
+    env_id: int = 0,
+    start: int | None = None,
+    explore: ExplorerSettings | None = None,
+    settings: LearnerSettings | None = None,
+    learn: bool = True,
+) -> Any:
+    """:func:`planner.lifelong.run_environment` for the explorer: ``n_episodes`` episodes of at
+    most ``max_steps`` steps on one map, the same streams (learner ``spawn(seed, 2, env_id)``,
+    world ``spawn(seed, 3, env_id)``, start cell drawn from the world stream unless given), the
+    same :class:`planner.lifelong.EnvResult` (metrics, best trajectory, learner). The explorer
+    remembers the map and its visits across the episodes (see
+    :func:`~planner.learners.explorer.run_explorer_episodes`)."""
+    from planner.knowledge import Trajectory
+    from planner.learners.explorer import run_explorer_episodes
+    from planner.lifelong import LEARNER_STREAM, WORLD_STREAM, EnvResult, EpisodeMetrics
+    from sim.generator import map_hash
+    from sim.kernels import PROTOCOLS
+    from sim.rng import randint
+
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+    m = gridmap
+    agent = make_explorer(
+        m.n_states, settings, rng=spawn(seed, LEARNER_STREAM, env_id), sr=sr, width=m.width,
+        height=m.height, explore=explore, dynamic=bool(m.dynamic), learn=learn,
+    )  # fmt: skip
+    world_rng = spawn(seed, WORLD_STREAM, env_id)
+    if start is None:
+        start = int(m.starts[int(randint(world_rng, len(m.starts)))])
+    wa = world_arrays(m)
+    mf = np.zeros((n_episodes, 2), dtype=np.float64)
+    mi = np.zeros((n_episodes, 4), dtype=np.int64)
+    cur = np.zeros((3, max_steps), dtype=np.int64)
+    best = np.zeros((3, max_steps), dtype=np.int64)
+    best_info = np.array([-np.inf, np.inf, -1.0])
+    found_any = np.zeros(len(m.patients), dtype=np.uint8)
+    t0 = time.perf_counter()
+    ran = run_explorer_episodes(
+        agent.core, agent.ex, m.width, m.height, wa["obst"], wa["patient_of"], wa["found"],
+        wa["dyn_pos"], wa["no_go"], float(m.move_prob), world_rng, int(start),
+        PROTOCOLS[protocol], int(n_episodes), int(max_steps), bool(learn), mf, mi, cur, best,
+        best_info, found_any,
+    )  # fmt: skip
+    elapsed = time.perf_counter() - t0
+    metrics = np.zeros(ran, dtype=EpisodeMetrics)
+    metrics["env_return"] = mf[:ran, 0]
+    metrics["shaped_return"] = mf[:ran, 1]
+    metrics["steps"] = mi[:ran, 0]
+    metrics["first_find_step"] = mi[:ran, 1]
+    metrics["patients_found"] = mi[:ran, 2]
+    metrics["total_steps_before"] = mi[:ran, 3]
+    n_best = int(best_info[1]) if ran else 0
+    traj = Trajectory(best[0, :n_best].copy(), best[1, :n_best].copy(), best[2, :n_best].copy(),
+                      env_return=float(best_info[0]) if ran else 0.0, source="pretrain",
+                      env_id=env_id, seed=seed, map_hash=map_hash(m), learner="explorer",
+                      protocol=protocol, episode=int(best_info[2]))  # fmt: skip
+    return EnvResult(metrics, traj, agent, int(start), found_any.astype(bool), elapsed)
+
+
 def pretrain(
     n_envs: int,
     seed: int = 0,
@@ -150,14 +216,25 @@ def lifelong_explorer(
     settings: LearnerSettings | None = None,
     budget: int = 10_000,
     progress: Callable[[int, int, Any], None] | None = None,
+    episodes: int | None = None,
+    max_steps: int = 200,
+    protocol: str = "paper",
 ) -> Any:
     """The lifelong protocol with the explorer (``run_lifelong``'s shape): environments
     ``env_offset .. env_offset + n_envs - 1`` (``distribution.sample_seeded(seed, k)``, or
-    ``distribution[k]`` for a sequence of maps), each one search flight (run seed
-    ``run_seed(seed, k)``, budget ``budget``) with the SR table and prior of the knowledge base
-    as it stands; then the flight's :func:`~planner.learners.explorer.search_trajectory` joins
-    it. ``kb`` is grown in place (a new one if None) and returned; ``progress(i, n_envs,
-    FlightResult)`` is called after each environment, once its trajectory has joined."""
+    ``distribution[k]`` for a sequence of maps), each with the SR table and prior of the
+    knowledge base as it stands; then its best trajectory joins it.
+
+    - ``episodes=None`` (the search pre-training of docs/EXPLORER.md): one search flight (run
+      seed ``run_seed(seed, k)``, ``budget`` steps, ``mission`` protocol); its
+      :func:`~planner.learners.explorer.search_trajectory` joins ``D*``.
+    - ``episodes=N``: the paper's protocol, :func:`run_explorer_environment` (``N`` episodes of
+      ``max_steps``, ``protocol``, streams ``spawn(seed, 2|3, k)``); the best episode's
+      trajectory joins ``D*``, as in :func:`planner.lifelong.run_lifelong`.
+
+    ``kb`` is grown in place (a new one if None) and returned; ``progress(i, n_envs, result)``
+    (a :class:`FlightResult` or an ``EnvResult``) is called after each environment, once its
+    trajectory has joined."""
     from planner.knowledge import KnowledgeBase, Trajectory
     from planner.learners.explorer import search_trajectory
     from sim.generator import map_hash
@@ -171,17 +248,25 @@ def lifelong_explorer(
     for i in range(n_envs):
         k = env_offset + i
         m = maps[k] if maps is not None else distribution.sample_seeded(seed, k)
-        rs = run_seed(seed, k)
         sr = sr_of(kb, m.width, m.height)
-        r = fly_explorer(m, rs, sr=sr, budget=budget, explore=explore, settings=settings,
-                         record_path=True)  # fmt: skip
-        found = r.found_order or []
-        st, ac, nx = search_trajectory(r.learner.known_map, r.start, found, m.width, m.height)
-        kb.add(Trajectory(st, ac, nx, env_return=2.0 * len(found), source="pretrain", env_id=k,
-                          seed=rs, map_hash=map_hash(m), learner="explorer", protocol="paper",
-                          episode=0))  # fmt: skip
+        if episodes is not None:
+            res: Any = run_explorer_environment(m, sr=sr, seed=seed, n_episodes=episodes,
+                                                max_steps=max_steps, protocol=protocol,
+                                                env_id=k, explore=explore,
+                                                settings=settings)  # fmt: skip
+            kb.add(res.best)
+        else:
+            rs = run_seed(seed, k)
+            res = fly_explorer(m, rs, sr=sr, budget=budget, explore=explore, settings=settings,
+                               record_path=True)  # fmt: skip
+            found = res.found_order or []
+            st, ac, nx = search_trajectory(res.learner.known_map, res.start, found, m.width,
+                                           m.height)  # fmt: skip
+            kb.add(Trajectory(st, ac, nx, env_return=2.0 * len(found), source="pretrain",
+                              env_id=k, seed=rs, map_hash=map_hash(m), learner="explorer",
+                              protocol="paper", episode=0))  # fmt: skip
         if progress is not None:
-            progress(i, n_envs, r)
+            progress(i, n_envs, res)
     return kb
 
 

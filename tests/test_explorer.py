@@ -263,3 +263,20 @@ def test_known_map_before_the_flight_is_respected() -> None:
         if ev & 4:
             break
     assert wa["found"].all()
+
+
+def test_paper_protocol_episodes_explore_then_exploit() -> None:
+    from planner.explore_eval import lifelong_explorer, run_explorer_environment
+
+    m = paper_maps(1, seed=6)[0]
+    a = run_explorer_environment(m, seed=2, n_episodes=30)
+    b = run_explorer_environment(m, seed=2, n_episodes=30)
+    assert a.metrics.tobytes() == b.metrics.tobytes() and np.array_equal(a.q, b.q)
+    paper = run_environment(m, "sarsa_lambda", seed=2, n_episodes=30)
+    assert a.start == paper.start  # the same world stream draws the same start
+    # it finds people from the first episodes on, then SR Sarsa(lambda)'s Q takes it back
+    assert a.metrics["env_return"][:3].sum() > 0
+    assert a.metrics["env_return"][-10:].mean() > paper.metrics["env_return"][-10:].mean()
+    assert a.best.env_return == a.metrics["env_return"].max()
+    kb = lifelong_explorer(paper_maps(2, seed=6), 2, seed=2, episodes=5)
+    assert len(kb) == 2 and all(t.protocol == "paper" and t.length > 0 for t in kb.trajectories)

@@ -57,6 +57,17 @@ import numpy as np
 from numba import njit
 
 from planner.baselines._kernels import sense as sense_neighbours
+from planner.learners.loop import (
+    BI_EPISODE,
+    BI_LENGTH,
+    BI_RETURN,
+    MF_ENV_RETURN,
+    MF_SHAPED_RETURN,
+    MI_BEFORE,
+    MI_FIRST_FIND,
+    MI_PATIENTS,
+    MI_STEPS,
+)
 from planner.learners.policy import egreedy
 from planner.learners.settings import (
     DEC_ACTION,
@@ -79,7 +90,15 @@ from planner.learners.settings import (
 from planner.learners.state import STATE_FIELDS, LearnerState, new_state
 from planner.learners.traces import trace_decay, trace_reset, trace_sweep, trace_visit
 from planner.sr import sr_value
-from sim.kernels import EV_FOUND, EV_TERMINATED, MISSION, step_world
+from sim.kernels import (
+    EV_FOUND,
+    EV_SEGMENT_END,
+    EV_TERMINATED,
+    MISSION,
+    env_step,
+    move_obstacles,
+    step_world,
+)
 from sim.rng import randint, seed_state, uniform
 
 NAME = "explorer"
@@ -270,8 +289,16 @@ def _blocked(ex, c: int, horizon: int) -> bool:
 def _best_target(ex, src: int, horizon: int) -> float:
     """``max over unvisited c of g(c) * gamma_x ** d(src, c)`` by BFS over cells not believed
     blocked; stops once no farther cell can beat the best (``g <= 1``)."""
-    w, h = ex.xi[XI_W], ex.xi[XI_H]
+    w, h, now = ex.xi[XI_W], ex.xi[XI_H], ex.xi[XI_T]
+    # arrays out of the tuple once: field access in the loop costs a reference count each time
     dist, queue, gp = ex.dist, ex.queue, ex.gpow
+    known, last_seen, visits, ever, prior = (
+        ex.known,
+        ex.last_seen,
+        ex.visits,
+        ex.ever_blocked,
+        ex.prior,
+    )
     dist[src] = 0  # dist is -1 everywhere between calls (reset below: O(cells touched))
     queue[0] = src
     head, tail = 0, 1
@@ -286,8 +313,8 @@ def _best_target(ex, src: int, horizon: int) -> float:
         d = dist[c]
         if mass == 0.0 and gp[d] * bound <= best:
             break
-        if ex.visits[c] == 0 and ex.ever_blocked[c] == 0:
-            sc = ex.prior[c]
+        if visits[c] == 0 and ever[c] == 0:
+            sc = prior[c]
             if local > 0.0:
                 # the unvisited prior mass around c too: prefer targets in unsearched patches
                 cx, cy = c % w, c // w
@@ -297,16 +324,18 @@ def _best_target(ex, src: int, horizon: int) -> float:
                         if (dx == 0 and dy == 0) or x2 < 0 or x2 >= w or y2 < 0 or y2 >= h:
                             continue
                         c2 = y2 * w + x2
-                        if ex.visits[c2] == 0 and ex.ever_blocked[c2] == 0:
-                            sc += local * ex.prior[c2]
+                        if visits[c2] == 0 and ever[c2] == 0:
+                            sc += local * prior[c2]
             v = sc * gp[d]
             total += v
             if v > best:
                 best = v
         for a in range(4):
             nb = _nb(c, a, w, h)
-            if nb < 0 or dist[nb] >= 0 or _blocked(ex, nb, horizon):
+            if nb < 0 or dist[nb] >= 0:
                 continue
+            if known[nb] == 1 and (horizon < 0 or now - last_seen[nb] <= horizon):
+                continue  # believed blocked (as _blocked)
             dist[nb] = d + 1
             queue[tail] = nb
             tail += 1
@@ -340,13 +369,16 @@ def exploration_values(ex, s: int) -> int:
     for level in range(levels):
         n_ok = 0
         any_target = False
+        # one BFS from s first: with no target reachable at all (the map is searched, the rest
+        # walled off) the four BFS from the neighbours would find nothing either
+        reachable = _best_target(ex, s, horizon) > 0.0
         for a in range(4):
             n = _nb(s, a, w, h)
             if n < 0 or _blocked(ex, n, horizon):
                 ex.xval[a] = -1.0
                 continue
             n_ok += 1
-            v = _best_target(ex, n, horizon) * ex.gpow[1]
+            v = _best_target(ex, n, horizon) * ex.gpow[1] if reachable else 0.0
             ex.xval[a] = v
             if v > 0.0:
                 any_target = True
@@ -554,6 +586,108 @@ def run_flight(
         s = s_now
         a = a2
     return first_t, n_found, all_t, bumps, steps, env_ret, shaped
+
+
+@njit(cache=True)
+def run_explorer_episodes(
+    st,
+    ex,
+    w: int,
+    h: int,
+    obst: np.ndarray,
+    patient_of: np.ndarray,
+    found: np.ndarray,
+    dyn_pos: np.ndarray,
+    no_go: np.ndarray,
+    move_prob: float,
+    world_rng: np.ndarray,
+    start: int,
+    protocol: int,
+    n_episodes: int,
+    max_steps: int,
+    learn: bool,
+    mf: np.ndarray,
+    mi: np.ndarray,
+    cur: np.ndarray,
+    best: np.ndarray,
+    best_info: np.ndarray,
+    found_any: np.ndarray,
+) -> int:
+    """The explorer in :func:`planner.learners.loop.run_episodes`'s protocol and outputs (same
+    metric columns, best trajectory, world stream: ``env_step`` then ``move_obstacles`` with the
+    reached cell), plus sensing: after each step the 4 neighbours of the reached cell (and of
+    the start cell after a ``paper`` segment end) are folded in. The known map and the visits
+    persist across episodes (it is the same area): once nothing is left to explore, Q, the
+    SR Sarsa(lambda) values, alone chooses."""
+    n_pat = found.shape[0]
+    seen = np.zeros(n_pat, dtype=np.uint8)
+    nb = np.empty(4, dtype=np.uint8)
+    dynamic = dyn_pos.shape[0] > 0
+    spent = 0
+    for ep in range(n_episodes):
+        found[:] = 0
+        seen[:] = 0
+        env_ret = 0.0
+        shaped = 0.0
+        first = -1
+        n_found = 0
+        last_reward = 0
+        s = start
+        sense_neighbours(obst, s, w, h, nb)
+        ex_sense(ex, s, nb)
+        a = ex_begin(st, ex, s, learn)
+        t = 0
+        while t < max_steps:
+            s2, r, ev = env_step(s, a, w, h, obst, patient_of, found, protocol)
+            if dynamic:
+                move_obstacles(obst, dyn_pos, no_go, s2, move_prob, w, h, world_rng)
+            terminal = (ev & (EV_SEGMENT_END | EV_TERMINATED)) != 0
+            sense_neighbours(obst, s2, w, h, nb)
+            ex_sense(ex, s2, nb)
+            a2, rn = ex_step(st, ex, r, s2, terminal, learn)
+            cur[0, t] = s
+            cur[1, t] = a
+            cur[2, t] = s2
+            t += 1
+            env_ret += r
+            shaped += rn
+            if ev & EV_FOUND:
+                last_reward = t
+                if first < 0:
+                    first = t
+                pid = patient_of[s2]
+                if seen[pid] == 0:
+                    seen[pid] = 1
+                    found_any[pid] = 1
+                    n_found += 1
+            if ev & EV_TERMINATED:
+                break
+            if ev & EV_SEGMENT_END:
+                s = start
+                sense_neighbours(obst, s, w, h, nb)
+                ex_sense(ex, s, nb)
+                a = ex_begin(st, ex, s, learn)
+            else:
+                s = s2
+                a = a2
+        mf[ep, MF_ENV_RETURN] = env_ret
+        mf[ep, MF_SHAPED_RETURN] = shaped
+        mi[ep, MI_STEPS] = t
+        mi[ep, MI_FIRST_FIND] = first
+        mi[ep, MI_PATIENTS] = n_found
+        mi[ep, MI_BEFORE] = spent
+        if env_ret > best_info[BI_RETURN] or (
+            env_ret == best_info[BI_RETURN] and last_reward < best_info[BI_LENGTH]
+        ):
+            best_info[BI_RETURN] = env_ret
+            best_info[BI_LENGTH] = last_reward
+            best_info[BI_EPISODE] = ep
+            for k in range(last_reward):
+                best[0, k] = cur[0, k]
+                best[1, k] = cur[1, k]
+                best[2, k] = cur[2, k]
+        spent += t
+    return n_episodes
 
 
 # --------------------------------------------------------------------------- D* from a flight
