@@ -214,8 +214,11 @@ class KnowledgeBase:
         src = str(path)
         if not os.path.exists(src):
             raise user_error(src, "file", "no such knowledge base file")
-        with open(src, "rb") as f:
-            magic = f.read(4)
+        try:
+            with open(src, "rb") as f:
+                magic = f.read(4)
+        except OSError as exc:  # a directory, no permission, ...
+            raise user_error(src, "file", f"cannot read it ({exc.strerror or exc})") from exc
         if magic != b"PK\x03\x04":  # every .npz is a zip archive
             raise user_error(src, "file", "corrupt or not a knowledge base (not an .npz archive)")
         try:

@@ -110,6 +110,8 @@ def test_truncated_and_foreign_files(tmp_path: Path) -> None:
         KnowledgeBase.load(p)
     with pytest.raises(UserError, match="no such"):
         KnowledgeBase.load(tmp_path / "missing.npz")
+    with pytest.raises(UserError, match="cannot read"):
+        KnowledgeBase.load(tmp_path)  # a directory
 
 
 def _rewrite(p: Path, **changes: np.ndarray) -> None:
