@@ -72,6 +72,8 @@ class EnvResult:
     start: int
     found_any: np.ndarray  # bool[P]: patients reached in any episode
     elapsed_s: float
+    # the last episode's every transition: (states, actions, next_states)
+    last_episode: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -195,7 +197,9 @@ def run_environment(
         protocol=protocol,
         episode=int(best_info[BI_EPISODE]),
     )
-    return EnvResult(metrics, traj, agent, int(start), found_any.astype(bool), elapsed)
+    n_last = int(metrics["steps"][-1]) if ran else 0
+    last = (cur[0, :n_last].copy(), cur[1, :n_last].copy(), cur[2, :n_last].copy())
+    return EnvResult(metrics, traj, agent, int(start), found_any.astype(bool), elapsed, last)
 
 
 def depth_first(gridmap: GridMap, step_budget: int = 10_000, **kwargs: Any) -> EnvResult:

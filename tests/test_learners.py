@@ -278,6 +278,26 @@ def test_one_step_interface_matches_compiled_loop(protocol, name, use_sr, dynami
     assert res.metrics["shaped_return"].sum() > 0  # the comparison saw rewards
 
 
+@pytest.mark.parametrize("protocol", ["paper", "mission"])
+@pytest.mark.parametrize("name", sorted(LEARNERS))
+def test_one_step_interface_takes_the_same_actions(protocol, name) -> None:
+    """Episode by episode through the compiled loop (continuing one learner) against observe()
+    one step at a time: the same action at every step, the same Q bits."""
+    m = EnvDistribution(width=8, height=8, n_obstacles=10, n_patients=2).sample_seeded(0, 0)
+    sr = SRHeuristic.from_trajectories([([9, 10], [RIGHT, RIGHT], [10, 11])], 8, 8)
+    start = int(m.starts[0])
+    fast = make_learner(name, m.n_states, seed=11, sr=sr)
+    loop_actions: list[int] = []
+    for _ in range(25):
+        res = run_environment(m, fast, n_episodes=1, max_steps=60, protocol=protocol,
+                              start=start)  # fmt: skip
+        loop_actions += [int(a) for a in res.last_episode[1]]
+    one = make_learner(name, m.n_states, seed=11, sr=sr)
+    _, actions = drive_one_step(m, one, start, 25, 60, protocol, seed_state(0))
+    assert actions == loop_actions and len(set(actions)) == 4
+    assert np.array_equal(one.q, fast.q)
+
+
 def test_same_seed_same_bits_different_seed_differs() -> None:
     m = EnvDistribution().sample_seeded(0, 0)
     runs = [run_environment(m, "sarsa_lambda", seed=s, n_episodes=200) for s in (1, 1, 2)]
