@@ -173,6 +173,43 @@ def run_explorer_environment(
     return EnvResult(metrics, traj, agent, int(start), found_any.astype(bool), elapsed)
 
 
+class ExplorerSearcher:
+    """The explorer behind the classical searchers' interface (``reset(knowledge)``,
+    ``act(observation)``), so :func:`planner.baselines.search.run_search` can drive it step by
+    step: the same decisions and scores as :func:`fly_explorer` (tests/test_explorer.py).
+    ``sr``/``prior``: the knowledge it flies with; one instance serves many searches."""
+
+    name = "explorer"
+    kind = -1  # not a built-in: run_search takes the step-by-step path
+    needs_truth = False
+
+    def __init__(
+        self,
+        sr: Any = None,
+        explore: ExplorerSettings | None = None,
+        settings: LearnerSettings | None = None,
+        prior: np.ndarray | None = None,
+    ) -> None:
+        self.sr, self.explore, self.settings, self.prior = sr, explore, settings, prior
+        self.agent: Any = None
+
+    def reset(self, knowledge: Any) -> None:
+        k = knowledge
+        self.agent = make_explorer(
+            k.width * k.height, self.settings, rng=k.rng, sr=self.sr, width=k.width,
+            height=k.height, explore=self.explore, dynamic=bool(k.dynamic), prior=self.prior,
+        )  # fmt: skip
+        self._started = False
+
+    def act(self, obs: Any) -> int:
+        if not self._started:
+            self._started = True
+            self.agent.sense(obs.cell, obs.neighbours_blocked)
+            return self.agent.start(obs.cell)
+        r = 2.0 if obs.patient_found else 0.0  # mission protocol: a find pays once
+        return self.agent.observe(r, obs.cell, False, blocked=obs.neighbours_blocked)
+
+
 def pretrain(
     n_envs: int,
     seed: int = 0,

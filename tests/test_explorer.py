@@ -280,3 +280,21 @@ def test_paper_protocol_episodes_explore_then_exploit() -> None:
     assert a.best.env_return == a.metrics["env_return"].max()
     kb = lifelong_explorer(paper_maps(2, seed=6), 2, seed=2, episodes=5)
     assert len(kb) == 2 and all(t.protocol == "paper" and t.length > 0 for t in kb.trajectories)
+
+
+def test_run_search_scores_it_exactly_as_its_own_loop() -> None:
+    """Driven through the classical searchers' driver, step by step, the explorer makes the
+    same moves and gets the same scores as in its compiled flight loop."""
+    from planner.baselines import run_search
+    from planner.explore_eval import ExplorerSearcher
+
+    sr = _sr()
+    for dynamic in (False, True):
+        for i, m in enumerate(paper_maps(4, seed=8, dynamic=dynamic)):
+            rs = run_seed(8, i)
+            a = fly_explorer(m, rs, sr=sr, budget=3000, record_path=True)
+            b = run_search(ExplorerSearcher(sr=sr), m, budget=3000, seed=rs, record_path=True)
+            assert (a.steps_to_first, a.found, a.steps_to_all, a.bumps, a.steps) == (
+                b.steps_to_first, b.found, b.steps_to_all, b.bumps, b.steps
+            )  # fmt: skip
+            assert np.array_equal(a.path, b.path)
