@@ -70,13 +70,13 @@ def _measure(case: BenchCase) -> dict[str, Any]:
         name="bench",
     )  # fmt: skip
     settings = LearnerSettings(q_init=1.0) if case.stress else LearnerSettings()
+    m = dist.sample_seeded(case.seed, 0)  # before the SR table, as run_lifelong does
     sr = None
     if case.sr:
         pre = run_lifelong(dist, n_envs=case.sr_envs, learner=case.learner, settings=settings,
                            use_sr=False, seed=case.seed + 1, n_episodes=20,
                            keep_learners=False)  # fmt: skip
         sr = SRHeuristic.from_knowledge(pre.kb, case.width, case.height)
-    m = dist.sample_seeded(case.seed, 0)
     run_environment(m, case.learner, settings, sr=sr, seed=case.seed, n_episodes=2)  # warm-up
     n_episodes = max(1, case.steps // 200)
     runs, cpu_runs = [], []

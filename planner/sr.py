@@ -56,7 +56,9 @@ class SRHeuristic:
     ) -> SRHeuristic:
         """From ``(states, actions, next_states)`` triples of int arrays."""
         n = width * height
-        counts = np.zeros((n, 4, 2), dtype=np.int64)
+        # counts D(s, a, k), turned into H in place: at 1000x1000 the table is 64 MB and a
+        # second one (separate counts) would double the peak memory of an SR run
+        h = np.zeros((n, 4, 2), dtype=np.float64)
         for states, actions, next_states in trajectories:
             s = np.asarray(states, dtype=np.int64)
             a = np.asarray(actions, dtype=np.int64)
@@ -74,11 +76,10 @@ class SRHeuristic:
             ny = s // width + DY[a]
             if np.any(moved & (ny * width + nx != s2)):
                 raise ValueError("a transition moves to a cell that is not the action's neighbour")
-            np.add.at(counts, (s, a, moved.astype(np.int64)), 1)
-        d_s = counts.sum(axis=(1, 2))
-        h = np.zeros((n, 4, 2), dtype=np.float64)
-        seen = d_s > 0
-        h[seen] = r_max * counts[seen] / d_s[seen][:, None, None]
+            np.add.at(h, (s, a, moved.astype(np.int64)), 1.0)
+        d_s = h.sum(axis=(1, 2)).astype(np.int64)  # exact: counts are small integers
+        h *= r_max
+        np.divide(h, d_s[:, None, None], out=h, where=d_s[:, None, None] > 0)
         return cls(width=width, height=height, h=h, d_s=d_s, r_max=r_max)
 
     @classmethod
