@@ -210,6 +210,17 @@ class ExplorerSearcher:
         return self.agent.observe(r, obs.cell, False, blocked=obs.neighbours_blocked)
 
 
+def distribution(dynamic: bool = False, overrides: dict[str, Any] | None = None) -> Any:
+    """The paper's distribution (50 moving obstacles when dynamic), with ``overrides`` (e.g.
+    ``n_obstacles``, ``n_patients``)."""
+    from sim.generator import paper_distribution
+
+    kw = dict(overrides or {})
+    if dynamic:
+        kw["dynamic"] = True
+    return paper_distribution(**kw)
+
+
 def pretrain(
     n_envs: int,
     seed: int = 0,
@@ -218,9 +229,10 @@ def pretrain(
     explore: ExplorerSettings | None = None,
     budget: int = 10_000,
     progress: Callable[[int, int, Any], None] | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> Any:
     """The knowledge base of ``n_envs`` lifelong pre-training environments (maps
-    ``sample_seeded(seed, PRETRAIN_OFFSET + k)``); ``None`` for 0.
+    ``sample_seeded(seed, PRETRAIN_OFFSET + k)`` of :func:`distribution`); ``None`` for 0.
 
     ``learner="explorer"``: the lifelong protocol with the explorer (its own loop: each
     environment one search flight with the SR table and prior of the knowledge base so far; its
@@ -229,9 +241,7 @@ def pretrain(
     Sarsa(lambda) (200 episodes x 200 steps, ``paper`` protocol)."""
     if n_envs <= 0:
         return None
-    from sim.generator import paper_distribution
-
-    dist = paper_distribution(dynamic=True) if dynamic else paper_distribution()
+    dist = distribution(dynamic, overrides)
     if learner != "explorer":
         from planner.lifelong import run_lifelong
 
@@ -400,12 +410,17 @@ def explore_table(
     explore: ExplorerSettings | None = None,
     settings: LearnerSettings | None = None,
     progress: Callable[[str], None] | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The paired table: explorer rows (one per pre-training size) and the classical searchers
     on the same maps; per-metric mean/CI per row, and paired differences of every explorer row
     against every searcher and against the explorer with the fewest pre-training environments.
     """
-    maps = paper_maps(n_maps, seed, dynamic)
+    if overrides:
+        dist = distribution(dynamic, overrides)
+        maps = [dist.sample_seeded(seed, i) for i in range(n_maps)]
+    else:
+        maps = paper_maps(n_maps, seed, dynamic)
     seeds = [run_seed(seed, i) for i in range(n_maps)]
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
@@ -421,7 +436,7 @@ def explore_table(
     explorer_rows = []
     for k in pretrain_envs:
         t1 = time.perf_counter()
-        kb = pretrain(k, seed, dynamic)
+        kb = pretrain(k, seed, dynamic, explore=explore, overrides=overrides)
         sr = sr_of(kb, maps[0].width, maps[0].height)
         t2 = time.perf_counter()
         raw = explorer_runs(maps, seeds, sr=sr, budget=budget, explore=explore, settings=settings)
@@ -447,6 +462,7 @@ def explore_table(
             "explore": (explore or ExplorerSettings()).to_dict(),
             "learner": (settings or LearnerSettings()).to_dict(),
             "censoring": "not found within the budget counts as the budget",
+            "overrides": dict(overrides or {}),
         },  # fmt: skip
         "summary": summary,
         "paired": pairs,
@@ -459,6 +475,12 @@ def format_explore_table(t: dict[str, Any]) -> str:
     """Markdown: the rows, then the paired differences."""
     st = t["settings"]
     kind = "dynamic (50 moving obstacles)" if st["dynamic"] else "static (100 obstacles)"
+    if st.get("overrides"):
+        kind = (
+            ("dynamic" if st["dynamic"] else "static")
+            + ", "
+            + ", ".join(f"{k}={v}" for k, v in st["overrides"].items())
+        )
     lines = [
         f"{st['n_maps']} paper maps, {kind}, budget {st['budget']}, mean ± 95% CI",
         "",
@@ -493,9 +515,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--budget", type=int, default=10_000)
     ap.add_argument("--pretrain", type=int, nargs="+", default=[0, 40])
     ap.add_argument("--dynamic", action="store_true", help="50 moving obstacles")
+    ap.add_argument("--obstacles", type=int, default=None, help="obstacles per map")
+    ap.add_argument("--patients", type=int, default=None, help="patients per map")
     ap.add_argument("--json", default=None, help="write the full result here")
     args = ap.parse_args(argv)
+    ov = {k: v for k, v in (("n_obstacles", args.obstacles), ("n_patients", args.patients))
+          if v is not None}  # fmt: skip
     t = explore_table(args.maps, args.seed, args.dynamic, args.budget, args.pretrain,
+                      overrides=ov or None,
                       progress=lambda m: print(m, file=sys.stderr))  # fmt: skip
     print(format_explore_table(t))
     if args.json:
