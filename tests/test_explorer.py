@@ -298,3 +298,13 @@ def test_run_search_scores_it_exactly_as_its_own_loop() -> None:
                 b.steps_to_first, b.found, b.steps_to_all, b.bumps, b.steps
             )  # fmt: skip
             assert np.array_equal(a.path, b.path)
+
+
+def test_settings_round_trip_through_json() -> None:
+    import json
+
+    xs = ExplorerSettings(gamma_x=0.8)
+    d = json.loads(json.dumps(xs.to_dict(), allow_nan=False))
+    assert d["kappa"] == "inf" and ExplorerSettings.from_dict(d) == xs
+    with pytest.raises(ValueError):
+        ExplorerSettings(gamma_x=1.0)

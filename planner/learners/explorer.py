@@ -145,7 +145,11 @@ class ExplorerSettings:
     - ``gamma_x``: discount per step of the exploration value (how much nearer beats likelier).
     - ``epsilon``: random allowed move probability (replaces the paper's epsilon for acting).
     - ``prior_sigma`` / ``prior_floor``: smoothing (cells) and floor of the people prior.
-    - ``stale_after``: dynamic maps, steps after which a sensed obstacle counts as unknown.
+    - ``stale_after``: dynamic maps, steps after which a sensed obstacle counts as unknown
+      (only once no target is reachable; ``stale_first`` forgets them at once: measured to
+      livelock on static maps, kept as the ablation).
+    - ``mass`` / ``local``: measured alternatives (the sum of every bonus; the unvisited prior
+      around a target), off (docs/EXPLORER.md).
     """
 
     explore: bool = True
@@ -172,7 +176,18 @@ class ExplorerSettings:
             raise ValueError("stale_after must be >= 0")
 
     def to_dict(self) -> dict[str, object]:
-        return asdict(self)
+        """JSON-safe (an infinite ``kappa`` is the string ``"inf"``); :meth:`from_dict` reads it."""
+        d = asdict(self)
+        if math.isinf(self.kappa):
+            d["kappa"] = "inf"
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ExplorerSettings:
+        d = dict(d)
+        if "kappa" in d:
+            d["kappa"] = float(d["kappa"])
+        return cls(**d)
 
 
 # --------------------------------------------------------------------------- people prior
