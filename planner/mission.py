@@ -44,6 +44,7 @@ MOCK_MODES = ("instant", "speed")
 TRACES = ("accumulating", "replacing")
 LINK_LOSS_ACTIONS = ("hold", "rtl", "land")
 END_ACTIONS = ("rtl", "land")
+BACKENDS = ("pymavlink", "mavsdk")  # bridge backends (docs/BACKENDS.md)
 # Mirrors planner.learners.LEARNERS + EXPLORERS (docs/INTERFACES.md); they win when importable.
 LEARNER_NAMES = ("sarsa_lambda", "q_learning", "dyna_q", "nstep_sarsa", "explorer")
 PICTURE_CHARS = "#SP."
@@ -82,6 +83,7 @@ class Flight:
     arrival_timeout_factor: float = 3.0  # timeout = factor * (cells * cell_m / speed) + slack
     dwell_s: float = 0.0  # hover at each cell (camera); 0 for the instant mock
     system_id: int = 1  # the vehicle's MAVLink system id
+    backend: str = "pymavlink"  # bridge backend: pymavlink or mavsdk (docs/BACKENDS.md)
 
     def arrival_timeout_s(self, cell_m: float, cells: float = 1.0) -> float:
         """How long to wait for arrival after a setpoint ``cells`` cells away: the nominal
@@ -637,8 +639,9 @@ class _Parser:
         sysid = s.integer("system_id", d.system_id, lo=1, hi=254)
         if sysid == 245:
             raise s.err("system_id", "245 is MAVSDK's own id, pick another (1..254)")
+        backend = s.choice("backend", d.backend, BACKENDS)
         s.done()
-        return Flight(alt, speed, acc, factor, dwell, sysid)
+        return Flight(alt, speed, acc, factor, dwell, sysid, backend)
 
     def known_map(self, s: _Section) -> KnownMap:
         cells: set[int] = set()
