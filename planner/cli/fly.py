@@ -54,6 +54,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="S",
         help="how long to wait for the vehicle's first heartbeat (default 10 s)",
     )
+    p.add_argument(
+        "--backend",
+        choices=("pymavlink", "mavsdk"),
+        help="bridge backend (default: the mission's flight.backend, pymavlink); mavsdk flies "
+        "PX4 through MAVSDK's Action/Offboard/Telemetry plugins (docs/BACKENDS.md)",
+    )
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     return p
 
@@ -82,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         no_kb=args.no_kb,
         quiet=args.quiet,
         heartbeat_timeout_s=args.heartbeat_timeout,
+        backend=args.backend,
     )
     result = fly(mission, opts)
     return 0 if result.ok else 1

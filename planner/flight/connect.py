@@ -93,7 +93,18 @@ def connect(
         mode = getattr(opts, "mock_mode", None) or (t.mode if t else "speed")
         instant_mock = mock and mode == "instant"
     known = [mission.cell(s) for s in mission.known_map.obstacles]
-    return connect_vehicle(
+    connect_fn: Any = connect_vehicle
+    extra: dict[str, Any] = {}
+    if (getattr(opts, "backend", None) or mission.flight.backend) == "mavsdk":
+        # the same Vehicle interface through MAVSDK (docs/BACKENDS.md); it has no signing
+        from bridge.mavsdk_backend import connect_mavsdk_vehicle
+
+        connect_fn = connect_mavsdk_vehicle
+        extra = {
+            "signing_key": getattr(opts, "signing_key", None),
+            "allow_unsigned": bool(getattr(opts, "allow_unsigned", False)),
+        }
+    return connect_fn(
         url,
         geo=mission.geo_frame(),
         safety=safety_limits(mission),
@@ -104,4 +115,5 @@ def connect(
         settings=bridge_settings(mission, instant_mock=bool(instant_mock)),
         known_blocked=known,
         sysid=mission.flight.system_id,
+        **extra,
     )

@@ -56,6 +56,7 @@ class FlyOptions:
     no_kb: bool = False
     quiet: bool = False
     heartbeat_timeout_s: float = 10.0
+    backend: str | None = None  # bridge backend (pymavlink, mavsdk); None: flight.backend
     stream: IO[str] | None = None  # progress and summary (default stdout)
 
 
