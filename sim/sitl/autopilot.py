@@ -39,6 +39,8 @@ from sim.grid import GridMap
 from sim.kernels import move_obstacles, world_arrays
 from sim.rng import spawn
 from sim.sitl import flavours as fl
+from sim.sitl import signing as sg
+from sim.sitl.battery import Battery, BatterySettings
 from sim.sitl.codec import Counts, Encoder, Frame, decode, parse_frames
 
 # MAVLink constants used here (common dialect).
@@ -65,7 +67,8 @@ FORCE_DISARM_MAGIC = 21196
 
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 
-SEV_WARNING, SEV_NOTICE, SEV_INFO = 4, 5, 6
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+MSG_SETUP_SIGNING = 256
 
 MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1
@@ -129,6 +132,29 @@ class Counters:
     rx_ignored: int = 0  # not for us or not handled
     rx_errors: int = 0  # handler or tick failures on odd values (a bug: tests expect 0)
     tx_frames: int = 0
+    # fault injection (sim.sitl.faults): datagrams lost at random, lost to a link drop,
+    # duplicated, held back to be overtaken, delayed; tx = mock -> client, rx = client -> mock
+    fault_tx_lost: int = 0
+    fault_rx_lost: int = 0
+    fault_tx_dropped: int = 0
+    fault_rx_dropped: int = 0
+    fault_tx_duplicated: int = 0
+    fault_rx_duplicated: int = 0
+    fault_tx_reordered: int = 0
+    fault_rx_reordered: int = 0
+    fault_tx_delayed: int = 0
+    fault_rx_delayed: int = 0
+    # signing (sim.sitl.signing): frames in with a good signature, and frames rejected
+    sig_good: int = 0
+    sig_unsigned: int = 0  # unsigned while signing is on (rejected)
+    sig_unsigned_allowed: int = 0  # RADIO_STATUS / RADIO, accepted unsigned
+    sig_bad: int = 0  # wrong key or altered
+    sig_replay: int = 0  # timestamp not newer than the stream's last
+    sig_stale: int = 0  # new stream more than a minute behind
+    signing_setups: int = 0  # SETUP_SIGNING accepted
+    signing_setups_refused: int = 0
+    # battery (sim.sitl.battery)
+    battery_failsafes: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -152,6 +178,11 @@ class Autopilot:
         sense_hz: float = 2.0,
         climb_mps: float = 2.5,
         clock: Callable[[], float] = time.monotonic,
+        battery: BatterySettings | None = None,
+        signing_key: bytes | None = None,
+        signing_setup: bool = True,
+        signing_link_id: int = 0,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         if not 1 <= sysid <= 254 or sysid == 245:
             raise ValueError(f"system id {sysid} must be 1..254 and not 245 (MAVSDK's own)")
@@ -170,6 +201,11 @@ class Autopilot:
         self.last_error = ""  # the last handler failure (rx_errors), for debugging
         self.ap = Encoder(sysid, COMP_AUTOPILOT)
         self.det = Encoder(sysid, COMP_DETECTOR)
+        # MAVLink 2 signing: inactive until a key is given or provisioned by SETUP_SIGNING
+        self.signing = sg.Signing(
+            signing_key, link_id=signing_link_id, allow_setup=signing_setup, wall_clock=wall_clock
+        )
+        self._update_signers()
         self.params: dict[str, list[Any]] = {
             k: [float(v), t] for k, (v, t) in self.flavour.default_params(sysid).items()
         }
@@ -205,7 +241,8 @@ class Autopilot:
         self.armed = False
         self.mode = self.flavour.initial_mode
         self.landed = LANDED_ON_GROUND
-        self.battery_pct = 100.0
+        self.battery = Battery(battery) if battery is not None else None
+        self.battery_pct = self.battery.pct if self.battery is not None else 100.0
         self._leg: int | None = None  # real-time: next cell being flown to
         self._free: tuple[float, float] | None = None  # real-time RTL: straight-line target
         self._obst_pending = False
@@ -215,6 +252,7 @@ class Autopilot:
         self._target_frame = "local"
         self._target_mask = 0xDF8
         self._last_tick = self.t0
+        self._batt_alt = 0.0  # altitude at the last battery update (vertical distance)
         self._last_patient_tx = -1e9
         self._cache_key: tuple[int, int] | None = None
         self._obst_version = 0
@@ -276,6 +314,7 @@ class Autopilot:
             110: self._on_ftp,
             73: self._on_mission_item,
             39: self._on_mission_item,
+            MSG_SETUP_SIGNING: self._on_setup_signing,
         }
 
     # ------------------------------------------------------------------------------ geometry
@@ -631,16 +670,22 @@ class Autopilot:
 
     # ------------------------------------------------------------------------------ receive
 
-    def receive(self, data: bytes, src: Any = None, now: float | None = None) -> None:
-        """Handle one datagram from ``src``."""
+    def receive(self, data: bytes, src: Any = None, now: float | None = None) -> int:
+        """Handle one datagram from ``src``; returns how many of its frames passed the
+        signature check (all well-formed ones while signing is off)."""
         if now is None:
             now = self.clock()
         rc = self.rx_counts
         bad = rc.bad_crc
         frames = parse_frames(data, rc)
         self.counters.rx_bad_crc += rc.bad_crc - bad
+        signing = self.signing if self.signing.active else None
+        accepted = 0
         for fr in frames:
             self.counters.rx_frames += 1
+            if signing is not None and not self._signature_ok(signing, fr):
+                continue
+            accepted += 1
             h = self._handlers.get(fr.msgid)
             if h is None:
                 if fr.msgid != MSG_HEARTBEAT:
@@ -656,6 +701,62 @@ class Autopilot:
             except Exception as exc:  # never let one odd message stop the vehicle; count it
                 self.counters.rx_errors += 1
                 self.last_error = f"{fr.msgid}: {exc!r}"
+        return accepted
+
+    # ------------------------------------------------------------------------------ signing
+
+    def _signature_ok(self, signing: sg.Signing, fr: Frame) -> bool:
+        v = signing.check(fr.raw, fr.msgid, fr.sysid, fr.compid, fr.signed)
+        c = self.counters
+        if v == sg.OK:
+            c.sig_good += 1
+            return True
+        if v == sg.UNSIGNED_OK:
+            c.sig_unsigned_allowed += 1
+            return True
+        if v == sg.UNSIGNED:
+            c.sig_unsigned += 1
+        elif v == sg.BAD:
+            c.sig_bad += 1
+        elif v == sg.REPLAY:
+            c.sig_replay += 1
+        else:
+            c.sig_stale += 1
+        if fr.msgid == MSG_SETUP_SIGNING:
+            c.signing_setups_refused += 1
+        return False
+
+    def _update_signers(self) -> None:
+        signer = self.signing.sign if self.signing.active else None
+        self.ap.signer = signer
+        self.det.signer = signer
+
+    def _on_setup_signing(self, msg: Any, fr: Frame, src: Any, now: float) -> None:
+        # reaching here means: no key yet (first provisioning, unsigned allowed) or signed
+        # with the current key (rotation); see sim.sitl.signing
+        c = self.counters
+        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, 1):
+            c.rx_ignored += 1
+            return
+        if not self.signing.allow_setup:
+            c.signing_setups_refused += 1
+            self._statustext(SEV_WARNING, "Signing: SETUP_SIGNING refused", src)
+            return
+        key = bytes(int(b) & 0xFF for b in msg.secret_key)
+        if len(key) != 32:
+            c.signing_setups_refused += 1
+            return
+        c.signing_setups += 1
+        if not any(key) and msg.initial_timestamp == 0:
+            if not self.signing.active:
+                return  # nothing to disable
+            self.signing.set_key(None)
+            self._update_signers()
+            self._statustext(SEV_NOTICE, "Signing: disabled", src)
+            return
+        self.signing.set_key(key, int(msg.initial_timestamp))
+        self._update_signers()
+        self._statustext(SEV_INFO, "Signing: key set", src)  # signed with the new key
 
     def _for_me(self, msg: Any, comp_ok: tuple[int, ...] = (0, COMP_AUTOPILOT)) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -740,6 +841,9 @@ class Autopilot:
             if self.mode in self.flavour.no_arm_modes:
                 self._statustext(SEV_WARNING, f"Arm: mode {self.mode} not armable")
                 return self._refuse()
+            if self.battery is not None and self.battery.empty:
+                self._statustext(SEV_CRITICAL, "Arm: battery empty")
+                return self._refuse()
             self.armed = True
             self.home = (self.n, self.e, -self.alt)  # both autopilots set home at arming
             self._state_changed(now)
@@ -782,6 +886,13 @@ class Autopilot:
             return self._refuse()
         if mode == self.mode:
             return RES_ACCEPTED
+        if (
+            self.battery is not None
+            and self.battery.empty
+            and f.behaviour(mode) in (fl.SETPOINTS, fl.TAKEOFF)
+        ):
+            self._statustext(SEV_CRITICAL, "Battery failsafe: mode change refused")
+            return self._refuse()
         if mode == "OFFBOARD" and f.needs_stream and not self._stream_ok(now):
             self._statustext(SEV_WARNING, "Offboard denied: no setpoint stream (> 2 Hz)")
             return RES_TEMP_REJECTED
@@ -817,6 +928,9 @@ class Autopilot:
 
     def _takeoff(self, p7: float, now: float) -> int:
         f = self.flavour
+        if self.battery is not None and self.battery.empty:
+            self._statustext(SEV_CRITICAL, "Takeoff denied: battery empty")
+            return self._refuse()
         if f.name == "ardupilot":
             if self.mode != "GUIDED" or not self.armed or self.landed != LANDED_ON_GROUND:
                 return RES_FAILED
@@ -865,6 +979,8 @@ class Autopilot:
         """Instant mode: finish the current manoeuvre now (climb, land, return home)."""
         beh = self.flavour.behaviour(self.mode)
         if self._free is not None:  # RTL: straight home, then land
+            if self.battery is not None:
+                self._drain(math.hypot(self._free[0] - self.n, self._free[1] - self.e), None)
             self.n, self.e = self._free
             self._free = None
             self.s = self.goal = self._nearest_cell()
@@ -1196,6 +1312,8 @@ class Autopilot:
             self.counters.moves += 1
             self._after_step()
             self._arrival(now)
+            if self.battery is not None:
+                self._drain(self.geo.cell_m, now)  # may land it: the goal becomes this cell
 
     def _after_step(self) -> None:
         if self._obst_pending:
@@ -1238,6 +1356,41 @@ class Autopilot:
             return
         self._leg = ns
 
+    # ------------------------------------------------------------------------------ battery
+
+    def _drain(self, metres: float, now: float | None) -> None:
+        b = self.battery
+        assert b is not None
+        b.flown(metres)
+        self.battery_pct = b.pct
+        if now is not None:
+            self._battery_failsafe(now)
+
+    def _battery_tick(self, dt: float, now: float) -> None:
+        b = self.battery
+        assert b is not None
+        if self.alt != self._batt_alt:  # climbs and descents cost as much as flying
+            b.flown(abs(self.alt - self._batt_alt))
+            self._batt_alt = self.alt
+        if dt > 0 and self.armed and self.landed != LANDED_ON_GROUND:
+            b.hover(min(dt, 1.0))
+        self.battery_pct = b.pct
+        self._battery_failsafe(now)
+
+    def _battery_failsafe(self, now: float) -> None:
+        """Critical battery in the air: land where it is (ArduPilot BATT_FS_CRT_ACT = Land,
+        PX4's emergency-level action)."""
+        b = self.battery
+        if b is None or not b.empty or self.landed == LANDED_ON_GROUND:
+            return
+        if self.flavour.behaviour(self.mode) == fl.LAND:
+            return  # already landing
+        land = "LAND"
+        self.counters.failsafes += 1
+        self.counters.battery_failsafes += 1
+        self._statustext(SEV_CRITICAL, f"Battery failsafe: land ({b.pct:.0f}%)")
+        self._enter_mode(land, now)
+
     # ------------------------------------------------------------------------------ clock
 
     def next_deadline(self) -> float:
@@ -1261,6 +1414,8 @@ class Autopilot:
         self._last_tick = now
         if not self.instant and dt > 0:
             self._motion(min(dt, 0.5), now)
+        if self.battery is not None:
+            self._battery_tick(dt, now)
         f = self.flavour
         if f.needs_stream and self.mode == "OFFBOARD":
             if now - self._last_sp > self.params["COM_OF_LOSS_T"][0]:
@@ -1319,6 +1474,8 @@ class Autopilot:
         dn, de = target[0] - self.n, target[1] - self.e
         dist = math.hypot(dn, de)
         step = self.speed_mps * dt
+        if self.battery is not None:
+            self._drain(min(dist, step), None)  # failsafe checked at the end of the tick
         if dist <= step:
             self.n, self.e = target
             self.vn = self.ve = 0.0

@@ -73,6 +73,10 @@ class Link:
     def next_deadline(self) -> float:
         return float("inf")
 
+    def due_rx(self, now: float) -> list[tuple[bytes, Addr]]:
+        """Received datagrams held back by the link (latency) that are due now."""
+        return []
+
 
 class MockAutopilot:
     """The grid SITL mock autopilot.
@@ -97,6 +101,7 @@ class MockAutopilot:
         peer_timeout_s: float = 10.0,
         max_datagram: int = 1400,
         link_factory: Callable[[socket.socket], Link] | None = None,
+        faults: Any = None,
         **options: Any,
     ) -> None:
         self._ctor = dict(
@@ -110,6 +115,7 @@ class MockAutopilot:
             peer_timeout_s=peer_timeout_s,
             max_datagram=max_datagram,
             link_factory=link_factory,
+            faults=faults,
             **options,
         )
         self.autopilot = Autopilot(
@@ -125,6 +131,8 @@ class MockAutopilot:
         self.peer_timeout_s = peer_timeout_s
         self.max_datagram = max_datagram
         self.link_factory = link_factory or Link
+        # sim.sitl.faults.FaultSettings: the link becomes a FaultLink (both directions)
+        self.faults = faults if faults is not None and faults.active else None
         self.sock: socket.socket | None = None
         self.link: Link | None = None
         self.rx_filter: Callable[[bytes, Addr, float], bytes | None] | None = None
@@ -158,7 +166,14 @@ class MockAutopilot:
             raise OSError(f"cannot bind the mock to {host}:{port}: {exc.strerror}") from exc
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock = s
-        self.link = self.link_factory(s)
+        if self.faults is not None:
+            from sim.sitl.faults import FaultLink
+
+            fl = FaultLink(s, self.faults, t0=self.autopilot.clock(), counters=self.counters)
+            self.link = fl
+            self.rx_filter = fl.rx
+        else:
+            self.link = self.link_factory(s)
         self.host, self.port = s.getsockname()[0], s.getsockname()[1]
         self.out_addrs = [parse_address(o) for o in (out or [])]
         return self.port
@@ -177,7 +192,6 @@ class MockAutopilot:
         stop = self._stop
         end = float("inf") if duration_s is None else clock() + duration_s
         deadline = clock()
-        peers = self.peers
         while not stop.is_set():
             now = clock()
             if now >= end:
@@ -197,10 +211,9 @@ class MockAutopilot:
                 if self.rx_filter is not None:
                     data = self.rx_filter(data, addr, now)
                 if data:
-                    if addr not in peers:  # a new client: tell it who we are now, not in 1 s
-                        ap.outbox.append((ap._heartbeat(), addr))
-                    peers[addr] = now
-                    ap.receive(data, addr, now)
+                    self._deliver(data, addr, now)
+            for data, addr in link.due_rx(now):  # held back by the link (latency)
+                self._deliver(data, addr, now)
             if now >= deadline:
                 try:
                     ap.tick(now)
@@ -211,6 +224,18 @@ class MockAutopilot:
                 self._flush(now)
             deadline = ap.next_deadline()
             link.poll(now)
+
+    def _deliver(self, data: bytes, addr: Addr, now: float) -> None:
+        ap = self.autopilot
+        peers = self.peers
+        new = addr not in peers
+        at = len(ap.outbox)
+        accepted = ap.receive(data, addr, now)
+        if ap.signing is not None and ap.signing.active and not accepted:
+            return  # signing on: nobody becomes a peer by sending unsigned or forged bytes
+        if new:  # a new client: tell it who we are now (before any answer), not in 1 s
+            ap.outbox.insert(at, (ap._heartbeat(), addr))
+        peers[addr] = now
 
     def _destinations(self, now: float) -> list[Addr]:
         peers = self.peers
