@@ -10,8 +10,11 @@ What is measured (one row per learner x grid x SR):
 - Maps from :class:`sim.generator.EnvDistribution` with the paper's obstacle density (25 %),
   3 patients, ``paper`` protocol, 200-step episodes, paper hyperparameters.
 - The SR table, when on, comes from a short lifelong pre-training (``sr_envs`` environments of
-  the same size and learner); on large grids those trajectories rarely reach a patient, so the
-  table is mostly zero, but every step still looks it up (the memory traffic is the cost).
+  the same size and learner, run in a separate child so its memory is not counted); on large
+  grids those trajectories rarely reach a patient, so the table is mostly zero, but every step
+  still looks it up (the memory traffic is the cost).
+- Peak memory is the child's whole resident peak: Python, NumPy and numba (about 95 MB), the
+  map generator's temporaries, the SR table, the learner state and the world arrays.
 - One warm-up run compiles (or loads) the loop, then ``steps`` env-steps are timed, ``repeats``
   times (the same seeded run); the best rate is reported (the machine is shared: the best run is
   the least disturbed one) next to the median.
@@ -55,38 +58,61 @@ class BenchCase:
         return f"{self.width}x{self.height}"
 
 
-def _measure(case: BenchCase) -> dict[str, Any]:
-    """Runs in the child process."""
-    import numpy as np
-
-    from planner.learners import LearnerSettings
-    from planner.lifelong import run_environment, run_lifelong
-    from planner.sr import SRHeuristic
+def _distribution(case: BenchCase) -> Any:
     from sim.generator import EnvDistribution
 
     n_cells = case.width * case.height
-    dist = EnvDistribution(
+    return EnvDistribution(
         width=case.width, height=case.height, n_obstacles=n_cells // 4, n_patients=3,
         name="bench",
     )  # fmt: skip
-    settings = LearnerSettings(q_init=1.0) if case.stress else LearnerSettings()
-    m = dist.sample_seeded(case.seed, 0)  # before the SR table, as run_lifelong does
+
+
+def _settings(case: BenchCase) -> Any:
+    from planner.learners import LearnerSettings
+
+    return LearnerSettings(q_init=1.0) if case.stress else LearnerSettings()
+
+
+def _pretrain(case: BenchCase, out: str) -> dict[str, Any]:
+    """Runs in its own child: the knowledge base the measured run's SR table comes from (apart,
+    so that its memory does not count in the measured run's peak)."""
+    from planner.lifelong import run_lifelong
+
+    pre = run_lifelong(_distribution(case), n_envs=case.sr_envs, learner=case.learner,
+                       settings=_settings(case), use_sr=False, seed=case.seed + 1,
+                       n_episodes=20, keep_learners=False)  # fmt: skip
+    pre.kb.save(out)
+    return {"trajectories": len(pre.kb)}
+
+
+def _measure(case: BenchCase, kb_path: str | None) -> dict[str, Any]:
+    """Runs in the child process."""
+    import numpy as np
+
+    from planner.knowledge import KnowledgeBase
+    from planner.lifelong import run_environment
+    from planner.sr import SRHeuristic
+
+    settings = _settings(case)
+    m = _distribution(case).sample_seeded(case.seed, 0)
     sr = None
-    if case.sr:
-        pre = run_lifelong(dist, n_envs=case.sr_envs, learner=case.learner, settings=settings,
-                           use_sr=False, seed=case.seed + 1, n_episodes=20,
-                           keep_learners=False)  # fmt: skip
-        sr = SRHeuristic.from_knowledge(pre.kb, case.width, case.height)
+    if kb_path is not None:
+        kb = KnowledgeBase.load(kb_path, case.width, case.height)
+        sr = SRHeuristic.from_knowledge(kb, case.width, case.height)
     run_environment(m, case.learner, settings, sr=sr, seed=case.seed, n_episodes=2)  # warm-up
     n_episodes = max(1, case.steps // 200)
     runs, cpu_runs = [], []
+    res = None
     for _ in range(case.repeats):  # the same run again: the best one is the least disturbed
+        res = None  # one learner alive at a time
         c0 = time.process_time()
         res = run_environment(m, case.learner, settings, sr=sr, seed=case.seed,
                               n_episodes=n_episodes)  # fmt: skip
         cpu = time.process_time() - c0
         runs.append(res.steps_per_s)
         cpu_runs.append(res.total_steps / cpu if cpu > 0 else float("inf"))
+    assert res is not None
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
         "learner": case.learner,
@@ -140,8 +166,10 @@ def _child_main() -> None:
     req = json.loads(sys.stdin.read())
     if req["what"] == "cold":
         out = _cold_start()
+    elif req["what"] == "pretrain":
+        out = _pretrain(BenchCase(**req["case"]), req["out"])
     else:
-        out = _measure(BenchCase(**req["case"]))
+        out = _measure(BenchCase(**req["case"]), req.get("kb"))
     sys.stdout.write(json.dumps(out))
 
 
@@ -164,8 +192,13 @@ def measure_cold_start() -> dict[str, Any]:
 
 
 def measure(case: BenchCase) -> dict[str, Any]:
-    """One bench row, measured in a child process."""
-    return _run_child({"what": "case", "case": case.__dict__})
+    """One bench row, measured in a child process (its SR knowledge base built in another)."""
+    if not case.sr:
+        return _run_child({"what": "case", "case": case.__dict__})
+    with tempfile.TemporaryDirectory(prefix="planner-bench-kb-") as d:
+        kb = os.path.join(d, "kb.npz")
+        _run_child({"what": "pretrain", "case": case.__dict__, "out": kb})
+        return _run_child({"what": "case", "case": case.__dict__, "kb": kb})
 
 
 def default_cases(quick: bool = False, grids: tuple[tuple[int, int], ...] | None = None,

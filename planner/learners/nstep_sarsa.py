@@ -39,12 +39,17 @@ def _update_oldest(q: np.ndarray, p: np.ndarray, iv: np.ndarray, nb_s: np.ndarra
     length = iv[IV_NB_LEN]
     g = 0.0
     disc = 1.0
-    for k in range(length):
-        g += disc * nb_r[(head + k) % cap]
+    i = head
+    for _ in range(length):
+        g += disc * nb_r[i]
         disc *= gamma
+        i += 1
+        if i == cap:  # wrap without an integer division (a % per term cost ~30 % of a step)
+            i = 0
     sa = nb_s[head] * 4 + nb_a[head]
     q[sa] += p[P_ALPHA] * (g + disc * boot - q[sa])
-    iv[IV_NB_HEAD] = (head + 1) % cap
+    head += 1
+    iv[IV_NB_HEAD] = 0 if head == cap else head
     iv[IV_NB_LEN] = length - 1
 
 
@@ -68,7 +73,9 @@ def nstep_sarsa_step(
     a2 = np.int64(-1) if terminal else egreedy(q, s2, p[P_EPS] if learn else 0.0, rng, dec)
     if learn:
         cap = nb_s.shape[0]
-        tail = (iv[IV_NB_HEAD] + iv[IV_NB_LEN]) % cap
+        tail = iv[IV_NB_HEAD] + iv[IV_NB_LEN]
+        if tail >= cap:
+            tail -= cap
         nb_s[tail] = iv[IV_S]
         nb_a[tail] = iv[IV_A]
         nb_r[tail] = r
