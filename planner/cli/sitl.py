@@ -5,6 +5,11 @@ ArduPilot SITL's ``udpin``: connect with ``udpout:127.0.0.1:14560`` (pymavlink, 
 ``--master``, ``planner fly --connect``) or ``udpout://127.0.0.1:14560`` (MAVSDK). ``--out
 udpout:127.0.0.1:14550`` also sends to a ground station that listens there (QGroundControl,
 ``mavproxy.py --master udpin:127.0.0.1:14550``).
+
+Faults (``sim.sitl.faults``), battery (``sim.sitl.battery``) and MAVLink 2 signing
+(``sim.sitl.signing``) are options here and settings a mission can carry (``truth.faults``,
+``truth.battery``); command-line values win over the mission's. The signing key comes from a
+file or an environment variable only, never from the command line.
 """
 
 from __future__ import annotations
@@ -57,7 +62,129 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--telemetry-hz", type=float, default=10.0, help="position stream rate")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--quiet", action="store_true", help="no map and no status lines")
+    f = p.add_argument_group(
+        "link faults (both directions, per datagram, seeded; see sim/sitl/README.md)"
+    )
+    f.add_argument("--loss", type=float, metavar="P", help="packet loss probability 0..1")
+    f.add_argument("--latency", type=float, metavar="MS", help="one-way delay (ms)")
+    f.add_argument("--jitter", type=float, metavar="MS", help="delay spread: latency +/- MS")
+    f.add_argument("--duplicate", type=float, metavar="P", help="duplication probability")
+    f.add_argument("--reorder", type=float, metavar="P", help="probability a packet is overtaken")
+    f.add_argument("--reorder-ms", type=float, metavar="MS", help="hold-back of reordered ones")
+    f.add_argument(
+        "--jitter-reorders",
+        action="store_true",
+        help="let jitter reorder packets (default: FIFO, like a serial radio)",
+    )
+    f.add_argument(
+        "--drop",
+        action="append",
+        default=[],
+        metavar="START:DUR",
+        help="link down from START s (after start-up) for DUR s (repeatable)",
+    )
+    f.add_argument("--drop-every", type=float, metavar="S", help="a link drop every S seconds")
+    f.add_argument("--drop-len", type=float, metavar="S", help="length of periodic drops (5 s)")
+    f.add_argument("--fault-direction", choices=("both", "tx", "rx"), help="which way faults apply")
+    f.add_argument("--fault-seed", type=int, metavar="N", help="fault seed (default --seed)")
+    b = p.add_argument_group("battery (drains with distance and time in the air)")
+    b.add_argument(
+        "--battery-m", type=float, metavar="M", help="metres of flight on a full battery (on)"
+    )
+    b.add_argument("--battery-hover-s", type=float, metavar="S", help="hover time on a full one")
+    b.add_argument("--battery-start", type=float, metavar="PCT", help="charge at start (100)")
+    b.add_argument(
+        "--battery-failsafe", type=float, metavar="PCT", help="land at or below this charge (0)"
+    )
+    g = p.add_argument_group("MAVLink 2 signing (key never on the command line)")
+    g.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help="key file: 64 hex digits, 32 raw bytes, or a passphrase (key = sha256 of it)",
+    )
+    g.add_argument(
+        "--signing-key-env",
+        metavar="NAME",
+        nargs="?",
+        const="QUAKE_SIGNING_KEY",
+        help="take the key from environment variable NAME (default QUAKE_SIGNING_KEY)",
+    )
+    g.add_argument(
+        "--no-signing-setup",
+        action="store_true",
+        help="refuse SETUP_SIGNING (by default a first unsigned one sets the key)",
+    )
     return p
+
+
+def _mission_settings(value: Any, cls: Any) -> Any:
+    """A mission's ``truth.faults`` / ``truth.battery``: a settings object, a dict or None."""
+    if value is None or isinstance(value, cls):
+        return value
+    return cls.from_dict(value)
+
+
+def fault_settings(args: argparse.Namespace, base: Any = None, seed: int = 0) -> Any:
+    """FaultSettings from the options over ``base`` (the mission's); None for a perfect link."""
+    from dataclasses import replace
+
+    from sim.sitl.faults import FaultSettings, parse_drops
+
+    fs = base if base is not None else FaultSettings(seed=seed)
+    over: dict[str, Any] = {}
+    for opt, name in (
+        ("loss", "loss"),
+        ("latency", "latency_ms"),
+        ("jitter", "jitter_ms"),
+        ("duplicate", "duplicate"),
+        ("reorder", "reorder"),
+        ("reorder_ms", "reorder_ms"),
+        ("drop_every", "drop_every_s"),
+        ("drop_len", "drop_len_s"),
+        ("fault_direction", "directions"),
+        ("fault_seed", "seed"),
+    ):
+        v = getattr(args, opt, None)
+        if v is not None:
+            over[name] = v
+    if getattr(args, "jitter_reorders", False):
+        over["keep_order"] = False
+    if getattr(args, "drop", None):
+        over["drops"] = fs.drops + parse_drops(args.drop)
+    fs = replace(fs, **over) if over else fs
+    return fs if fs.active else None
+
+
+def battery_settings(args: argparse.Namespace, base: Any = None) -> Any:
+    """BatterySettings from the options over ``base``; None: no battery model (stays 100 %)."""
+    from dataclasses import replace
+
+    from sim.sitl.battery import BatterySettings
+
+    over: dict[str, Any] = {}
+    for opt, name in (
+        ("battery_m", "capacity_m"),
+        ("battery_hover_s", "hover_s"),
+        ("battery_start", "start_pct"),
+        ("battery_failsafe", "failsafe_pct"),
+    ):
+        v = getattr(args, opt, None)
+        if v is not None:
+            over[name] = v
+    if base is None and not over:
+        return None
+    return replace(base or BatterySettings(), **over)
+
+
+def signing_key(args: argparse.Namespace) -> bytes | None:
+    """The key from --signing-key-file or --signing-key-env (never printed)."""
+    from sim.sitl.signing import load_key
+
+    path = getattr(args, "signing_key_file", None)
+    env = getattr(args, "signing_key_env", None)
+    if path is None and env is None:
+        return None
+    return load_key(path, None if path is not None else env)
 
 
 def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
@@ -71,12 +198,22 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
         t = m.truth
         if t is None:
             raise UserError(f"{args.mission}: truth: the mock needs a truth section")
+        from sim.sitl.battery import BatterySettings
+        from sim.sitl.faults import FaultSettings
+
+        try:
+            faults = _mission_settings(getattr(t, "faults", None), FaultSettings)
+            battery = _mission_settings(getattr(t, "battery", None), BatterySettings)
+        except (TypeError, ValueError) as exc:
+            raise UserError(f"{args.mission}: truth: {exc}") from None
         d = {
             "flavour": t.flavour,
             "instant": t.mode == "instant",
             "speed": m.flight.speed_mps,
             "seed": t.seed,
             "sysid": m.flight.system_id,
+            "faults": faults,
+            "battery": battery,
         }
         return m.truth_map(), m.geo_frame(), d
     from bridge.geo import GeoFrame
@@ -89,7 +226,8 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
         )
     except ValueError as exc:
         raise UserError(f"{args.map}: geo frame: {exc}") from None
-    return gm, geo, {"flavour": "px4", "instant": True, "speed": 5.0, "seed": 0, "sysid": 1}
+    d = {"flavour": "px4", "instant": True, "speed": 5.0, "seed": 0, "sysid": 1}
+    return gm, geo, {**d, "faults": None, "battery": None}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,6 +248,12 @@ def run(args: argparse.Namespace) -> int:
     seed = d["seed"] if args.seed is None else args.seed
     sysid = d["sysid"] if args.sysid is None else args.sysid
     try:
+        faults = fault_settings(args, d["faults"], seed=seed)
+        battery = battery_settings(args, d["battery"])
+        key = signing_key(args)
+    except ValueError as exc:
+        raise UserError(f"sitl: {exc}") from None
+    try:
         for a in [args.bind, *args.out]:
             parse_address(a)
         mock = MockAutopilot(
@@ -121,6 +265,10 @@ def run(args: argparse.Namespace) -> int:
             seed=seed,
             sysid=sysid,
             telemetry_hz=args.telemetry_hz,
+            faults=faults,
+            battery=battery,
+            signing_key=key,
+            signing_setup=not args.no_signing_setup,
         )
         port = mock.serve(args.bind, args.out)
     except (ValueError, OSError) as exc:
@@ -135,6 +283,18 @@ def run(args: argparse.Namespace) -> int:
         + (f"; sending to {', '.join(args.out)}" if args.out else ""),
         flush=True,
     )
+    extras = []
+    if faults is not None:
+        extras.append(f"faults {describe_faults(faults)}")
+    if battery is not None:
+        extras.append(
+            f"battery {battery.start_pct:g}% ({battery.capacity_m:g} m, hover "
+            f"{battery.hover_s:g} s, failsafe land at {battery.failsafe_pct:g}%)"
+        )
+    if key is not None:
+        extras.append("signing on (key loaded; never printed)")
+    if extras:
+        print("planner sitl: " + "; ".join(extras), flush=True)
     t_end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while t_end is None or time.monotonic() < t_end:
@@ -146,7 +306,8 @@ def run(args: argparse.Namespace) -> int:
                 print(
                     f"sitl: {ap.mode} {'armed' if ap.armed else 'disarmed'} cell ({x}, {y}) "
                     f"alt {ap.alt:.1f} m; setpoints {c.setpoints_accepted}, moves {c.moves}, "
-                    f"bumps {c.bumps}",
+                    f"bumps {c.bumps}"
+                    + (f", battery {ap.battery_pct:.0f}%" if ap.battery is not None else ""),
                     flush=True,
                 )
     except KeyboardInterrupt:
@@ -159,4 +320,58 @@ def run(args: argparse.Namespace) -> int:
         f"{c.bumps} bumps, {c.commands} commands",
         flush=True,
     )
+    for line in stop_report(mock):
+        print("planner sitl: " + line, flush=True)
     return 0
+
+
+def describe_faults(fs: Any) -> str:
+    parts = []
+    if fs.loss:
+        parts.append(f"loss {fs.loss:g}")
+    if fs.latency_ms or fs.jitter_ms:
+        parts.append(f"latency {fs.latency_ms:g} +/- {fs.jitter_ms:g} ms")
+    if fs.duplicate:
+        parts.append(f"duplicate {fs.duplicate:g}")
+    if fs.reorder:
+        parts.append(f"reorder {fs.reorder:g}")
+    for a, b in fs.drops:
+        parts.append(f"drop {a:g}+{b:g} s")
+    if fs.drop_every_s:
+        parts.append(f"drop {fs.drop_len_s:g} s every {fs.drop_every_s:g} s")
+    return ", ".join(parts) + f" ({fs.directions}, seed {fs.seed})"
+
+
+def stop_report(mock: Any) -> list[str]:
+    """Fault, signing and battery figures of a stopped mock (empty when none was on)."""
+    c = mock.counters
+    ap = mock.autopilot
+    out = []
+    if mock.faults is not None:
+        out.append(
+            "faults: "
+            + ", ".join(
+                f"{k} {getattr(c, 'fault_' + d + '_' + k)}/{getattr(c, 'fault_' + e + '_' + k)}"
+                for k, d, e in (
+                    ("lost", "tx", "rx"),
+                    ("dropped", "tx", "rx"),
+                    ("duplicated", "tx", "rx"),
+                    ("reordered", "tx", "rx"),
+                    ("delayed", "tx", "rx"),
+                )
+            )
+            + " (out/in)"
+        )
+    if ap.signing.active or c.sig_good or c.signing_setups or c.signing_setups_refused:
+        out.append(
+            f"signing: {c.sig_good} good; rejected {c.sig_unsigned} unsigned, {c.sig_bad} bad "
+            f"signature, {c.sig_replay} replayed, {c.sig_stale} stale; "
+            f"{c.signing_setups} SETUP_SIGNING accepted, {c.signing_setups_refused} refused"
+        )
+    if ap.battery is not None:
+        b = ap.battery
+        out.append(
+            f"battery: {b.pct:.1f}% left after {b.distance_m:.0f} m and {b.air_s:.0f} s in the "
+            f"air; {c.battery_failsafes} battery failsafes"
+        )
+    return out
