@@ -11,13 +11,33 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "fly",
         help="fly a search mission (built-in mock by default, --connect URL for a real autopilot)",
         description=(
-            "Fly a learned grid search (SR Sarsa(lambda) by default). Without --connect the "
+            "Fly a learned grid search (the explorer learner by default). Without --connect the "
             "built-in grid SITL mock is started in-process on a free loopback UDP port and armed "
             "automatically; with --connect URL a real PX4 or ArduPilot vehicle is flown, and "
             "arming it needs --arm. Logs go to flights/<timestamp>/ (or --log-dir)."
         ),
     )
-    p.add_argument("--mission", required=True, metavar="FILE", help="mission YAML file")
+    p.add_argument("--mission", metavar="FILE", help="mission YAML file (not with --resume)")
+    p.add_argument(
+        "--resume",
+        metavar="LOG_DIR",
+        help="continue the flight logged in LOG_DIR after its planner died (kill -9, crash): "
+        "its checkpoint + decision log, the same still-flying vehicle (the URL in "
+        "settings.json, or --connect); logs are appended to",
+    )
+    p.add_argument(
+        "--learner",
+        choices=("explorer", "sarsa_lambda", "q_learning", "dyna_q", "nstep_sarsa"),
+        help="override learner.name (default explorer; sarsa_lambda is the paper's SR Sarsa)",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="write the flight state at most every S seconds and after every find "
+        "(default 0.5; 0 = after every step); a resume also re-applies the logged steps",
+    )
     p.add_argument(
         "--connect",
         metavar="URL",
@@ -68,7 +88,35 @@ def run(args: argparse.Namespace) -> int:
     from planner.errors import user_error
     from planner.mission import load_mission
 
-    mission = load_mission(args.mission)  # validate before anything connects
+    if args.resume is None and args.mission is None:
+        raise user_error("command line", "--mission", "is required (or --resume LOG_DIR)")
+    if args.resume is not None:
+        clash = [
+            f
+            for f, v in (
+                ("--mission", args.mission),
+                ("--flavour", args.flavour),
+                ("--mock-mode", args.mock_mode),
+                ("--log-dir", args.log_dir),
+                ("--seed", args.seed),
+                ("--steps", args.steps),
+                ("--kb", args.kb),
+                ("--learner", args.learner),
+            )
+            if v is not None
+        ] + (["--no-kb"] if args.no_kb else [])
+        if clash:
+            raise user_error(
+                "command line",
+                clash[0],
+                "cannot be changed on --resume (the flight goes on as it started)",
+            )
+    if not args.checkpoint_every >= 0:
+        raise user_error(
+            "command line", "--checkpoint-every", f"must be >= 0, got {args.checkpoint_every:g}"
+        )
+    # validate before anything connects
+    mission = load_mission(args.mission) if args.resume is None else None
     if not args.heartbeat_timeout > 0:
         raise user_error(
             "command line", "--heartbeat-timeout", f"must be > 0, got {args.heartbeat_timeout:g}"

@@ -28,7 +28,7 @@ from typing import IO, Any
 
 from planner.errors import user_error
 from planner.flight.decision_log import DecisionLog
-from planner.flight.state import FlightConfig, FlightState, Outcome, make_flight_learner
+from planner.flight.state import FlightConfig, FlightState, Move, Outcome, make_flight_learner
 from planner.mission import Mission
 
 DECISIONS = "decisions.jsonl"
@@ -57,6 +57,10 @@ class FlyOptions:
     quiet: bool = False
     heartbeat_timeout_s: float = 10.0
     backend: str | None = None  # bridge backend (pymavlink, mavsdk); None: flight.backend
+    learner: str | None = None  # override learner.name (e.g. the paper's sarsa_lambda)
+    resume: str | None = None  # a log directory: continue that flight (planner fly --resume)
+    checkpoint_every_s: float = 0.5  # 0: after every step (finds always checkpoint at once)
+    link_give_up_s: float | None = None  # None: max(60 s, 10 x safety.link_timeout_s)
     stream: IO[str] | None = None  # progress and summary (default stdout)
 
 
@@ -79,6 +83,16 @@ def flight_config(mission: Mission, opts: FlyOptions) -> FlightConfig:
         raise user_error("command line", "--steps", f"must be >= 1, got {opts.steps}")
     if opts.seed is not None and opts.seed < 0:
         raise user_error("command line", "--seed", f"must be >= 0, got {opts.seed}")
+    if opts.learner is not None:
+        from planner.learners import EXPLORERS, LEARNERS
+
+        names = (*LEARNERS, *EXPLORERS)
+        if opts.learner not in names:
+            raise user_error(
+                "command line",
+                "--learner",
+                f"must be one of {', '.join(names)}, got {opts.learner!r}",
+            )
     L = mission.learner
     expected = mission.search.expected_patients
     map_hash = ""
@@ -103,7 +117,7 @@ def flight_config(mission: Mission, opts: FlyOptions) -> FlightConfig:
         step_budget=budget,
         expected_patients=expected,
         known_obstacles=[int(s) for s in mission.known_map.obstacles],
-        learner=L.name,
+        learner=opts.learner or L.name,
         learner_settings={
             "alpha": L.alpha,
             "epsilon": L.epsilon,
@@ -260,23 +274,69 @@ def run_steps(
     log: DecisionLog | None = None,
     progress: Progress | None = None,
     t0: float | None = None,
+    *,
+    guard: Any = None,
+    checkpointer: Any = None,
+    first: Move | None = None,
 ) -> None:
-    """Step until the flight is over: decide, fly (or bump without traffic), learn, log."""
+    """Step until the flight is over: decide, fly (or bump without traffic), learn, log.
+
+    ``guard`` (:class:`planner.flight.linkloss.LinkGuard`): link-loss watch; without it a
+    ``LinkLost`` ends the flight. ``checkpointer``: writes the state after steps
+    (:class:`planner.flight.checkpoint.Checkpointer`). ``first``: a move already decided (a
+    resumed flight's step in flight), sent before asking the state for the next one."""
+    from bridge.errors import LinkLost
+
     t0 = time.monotonic() if t0 is None else t0
+    pending = first
     while True:
-        mv = state.next_move()
+        mv = pending if pending is not None else state.next_move()
+        pending = None
         if mv is None:
             break
+        rec = None
         if state.must_bump(mv):
             out = state.bump_outcome()
         else:
-            out = Outcome.from_vehicle(vehicle.goto_cell(*mv.target))
-        rec = state.apply(mv, out)
+            if guard is not None and not guard.healthy():
+                rec = _recover(state, vehicle, mv, log, guard, "heartbeat")
+            if rec is None:
+                try:
+                    out = Outcome.from_vehicle(vehicle.goto_cell(*mv.target))
+                except LinkLost:
+                    if guard is None:
+                        raise
+                    rec = _recover(state, vehicle, mv, log, guard, "lost_in_step")
+                    if rec is None:
+                        pending = mv  # it never happened: the same decision goes out again
+                        continue
+        if rec is None:
+            rec = state.apply(mv, out)
         if log is not None:
             rec["t"] = round(time.monotonic() - t0, 6)
             log.write(rec)
+        if checkpointer is not None:
+            checkpointer.after_step(state, bool(rec["found"]))
         if progress is not None:
             progress.update(state)
+
+
+def _recover(
+    state: FlightState, vehicle: Any, mv: Move, log: Any, guard: Any, why: str
+) -> dict[str, Any] | None:
+    """Ride out a lost link, then settle the step in flight (applied: its record; else None).
+    A link that drops again while the vehicle is being taken back starts the wait again."""
+    from bridge.errors import LinkLost
+    from planner.flight.linkloss import LinkGaveUp, resolve
+
+    while True:
+        try:
+            guard.ride_out(state.step, why)
+            return resolve(state, vehicle, mv, log, guard, why="link")
+        except LinkGaveUp:
+            raise
+        except LinkLost:
+            why = "lost_again"
 
 
 def vehicle_cell(vehicle: Any) -> tuple[int, int]:
@@ -300,7 +360,8 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
     """Fly ``mission`` (see the module docstring). Raises UserError/BridgeError for problems a
     user must fix; always ends the vehicle's flight with the end action once it has taken off."""
     opts = opts or FlyOptions()
-    out = opts.stream or sys.stdout
+    if opts.resume:
+        return resume(opts)
     if opts.connect is None and mission.truth is None:
         raise user_error(
             mission.source,
@@ -316,6 +377,7 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
                     "is for the built-in mock; with "
                     "--connect the vehicle's heartbeat (or --autopilot) decides",
                 )
+    _check_checkpoint_option(opts)
     cfg = flight_config(mission, opts)
     kb_path = kb_path_for(mission, opts)
     kb = load_kb(kb_path, cfg.width, cfg.height)
@@ -340,90 +402,388 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     _write_json(log_dir / SETTINGS, settings)
+    state = FlightState(cfg, make_flight_learner(cfg, build_sr(kb, cfg)))
+    session = _Session(mission, cfg, state, log_dir, opts, settings)
+    session.kb_path, session.kb, session.kb_before = kb_path, kb, kb_before
+    return session.run(use_mock=use_mock, flavour=flavour, url=opts.connect)
 
-    sr = build_sr(kb, cfg)
-    learner = make_flight_learner(cfg, sr)
-    state = FlightState(cfg, learner)
-    mock = None
-    vehicle = None
-    log: DecisionLog | None = None  # created at take-off: a failed connect leaves no flight
-    progress = Progress(out, cfg.step_budget, cfg.expected_patients, opts.quiet)
-    t_start = time.monotonic()
-    summary: dict[str, Any] = {}
-    prepared = False
-    try:
+
+def _check_checkpoint_option(opts: FlyOptions) -> None:
+    e = opts.checkpoint_every_s
+    if not (isinstance(e, int | float) and e >= 0 and e == e):
+        raise user_error("command line", "--checkpoint-every", f"must be >= 0 seconds, got {e}")
+
+
+class _Session:
+    """One run of the planner process over a flight: a new flight, or a resumed one."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        cfg: FlightConfig,
+        state: FlightState,
+        log_dir: Path,
+        opts: FlyOptions,
+        settings: dict[str, Any],
+    ) -> None:
+        self.mission, self.cfg, self.state, self.log_dir = mission, cfg, state, log_dir
+        self.opts, self.settings = opts, settings
+        self.out = opts.stream or sys.stdout
+        self.kb_path: Path | None = None
+        self.kb: Any = None
+        self.kb_before: int | None = None
+        self.resuming = False
+        self.resume_info: dict[str, Any] = {}
+        self.loop_before: dict[str, Any] = {}  # counters of earlier runs (checkpoint)
+        self.t_last = 0.0  # the decision log's last "t" (a resumed flight's clock goes on)
+
+    def run(self, use_mock: bool, flavour: str | None, url: str | None) -> FlightResult:
         from planner.flight import connect as _c
+        from planner.flight.checkpoint import CHECKPOINT, Checkpointer
+        from planner.flight.linkloss import LinkGuard
 
-        if use_mock:
-            mock, url = _c.start_mock(mission, flavour=flavour, mode=opts.mock_mode)
-        else:
-            url = opts.connect  # type: ignore[assignment]
-        vehicle = _c.connect(mission, url, tlog=log_dir / TLOG, mock=use_mock, opts=opts)
-        vehicle.prepare(mission.flight.altitude_m)
-        prepared = True
-        (x0, y0), nb0 = vehicle_senses(vehicle)
-        if not state.in_grid(x0, y0):
-            raise user_error(
-                mission.source,
-                "area",
-                f"the vehicle is at cell ({x0}, {y0}), "
-                f"outside the {cfg.width}x{cfg.height} search grid",
-            )
-        log = DecisionLog(log_dir / DECISIONS)
-        log.header(
-            cfg.to_dict(),
-            [x0, y0],
-            mission=mission.name,
-            vehicle=settings["vehicle"],
-            start_neighbours=nb0,
+        mission, cfg, state, opts, log_dir = (
+            self.mission,
+            self.cfg,
+            self.state,
+            self.opts,
+            self.log_dir,
         )
-        t0 = time.monotonic()
-        state.begin(state.state_of(x0, y0), nb0)
-        try:
-            # the dwell is the bridge's settle time (connect.bridge_settings), not slept here
-            run_steps(state, vehicle, log, progress, t0)
-        except KeyboardInterrupt:
-            state.end_reason = "interrupted"
-            raise
-        finally:
-            if state.step:
-                progress.update(state, force=True)  # the final count, not the last 0.1 s tick
-            progress.close()
-            elapsed = time.monotonic() - t0
-            summary = state.summary()
-            summary.update(
-                mission=mission.name,
-                time_s=elapsed,
-                steps_per_s=state.step / elapsed if elapsed > 0 else 0.0,
-                log_dir=str(log_dir),
-            )
-            if not state.end_reason:
-                summary["end_reason"] = "error"
-        vehicle.finish(mission.safety.end_action)
+        out = self.out
+        mock = None
+        vehicle = None
+        log: DecisionLog | None = None  # created at take-off: a failed connect leaves no flight
+        progress = Progress(out, cfg.step_budget, cfg.expected_patients, opts.quiet)
+        t_start = time.monotonic()
+        summary: dict[str, Any] = {}
         prepared = False
-    finally:
-        if prepared and vehicle is not None:
-            try:  # a crash or Ctrl-C in the loop: still bring the vehicle home
-                vehicle.finish(mission.safety.end_action)
-            except Exception:  # noqa: BLE001 - the original error matters more
-                pass
-        if vehicle is not None:
-            vehicle.close()
-        if mock is not None:
-            mock.stop()
-        if log is not None:
-            if summary:
-                log.write({"type": "summary", **summary})
-            log.close()
-    summary["setup_s"] = time.monotonic() - t_start - summary.get("time_s", 0.0)
+        guard: Any = None
+        ckpt: Any = None
+        try:
+            if use_mock:
+                mock, url = _c.start_mock(mission, flavour=flavour, mode=opts.mock_mode)
+            assert url is not None
+            tlog: Any = log_dir / TLOG
+            if self.resuming:
+                from bridge.tlog import TlogWriter
+
+                tlog = TlogWriter(log_dir / TLOG, append=True)  # the telemetry log goes on
+            vehicle = _c.connect(mission, url, tlog=tlog, mock=use_mock, opts=opts)
+            if self.resuming:
+                vehicle._owns_tlog = True  # noqa: SLF001 - closed with the vehicle, as a path is
+                _restore_vehicle(vehicle, state)
+            vehicle.prepare(mission.flight.altitude_m)
+            prepared = True
+            (x0, y0), nb0 = vehicle_senses(vehicle)
+            if not state.in_grid(x0, y0):
+                raise user_error(
+                    mission.source,
+                    "area",
+                    f"the vehicle is at cell ({x0}, {y0}), "
+                    f"outside the {cfg.width}x{cfg.height} search grid",
+                )
+            log = DecisionLog(log_dir / DECISIONS)
+            guard = LinkGuard(
+                vehicle,
+                mission.safety.link_loss_action,
+                mission.flight.altitude_m,
+                mission.safety.link_timeout_s,
+                give_up_s=opts.link_give_up_s,
+                log=log,
+            )
+            guard.absorb(self.loop_before.get("link"))
+            ckpt = Checkpointer(
+                log_dir / CHECKPOINT,
+                every_s=opts.checkpoint_every_s,
+                extra=lambda: {"link": guard.stats(), "t": time.monotonic() - t0},
+            )
+            first: Move | None = None
+            if not self.resuming:
+                log.header(
+                    cfg.to_dict(),
+                    [x0, y0],
+                    mission=mission.name,
+                    vehicle=self.settings["vehicle"],
+                    start_neighbours=nb0,
+                )
+                t0 = time.monotonic()
+                state.begin(state.state_of(x0, y0), nb0)
+            else:
+                t0 = time.monotonic() - self.t_last
+                guard.resumes += 1
+                log.write(
+                    {
+                        "type": "resume",
+                        "after_step": state.step,
+                        "vehicle_cell": [x0, y0],
+                        "t": round(self.t_last, 6),
+                        **self.resume_info,
+                    }
+                )
+                first = self._settle_step_in_flight(vehicle, log, guard, t0)
+            try:
+                ckpt.write(state)
+                # the dwell is the bridge's settle time (connect.bridge_settings), not slept here
+                run_steps(
+                    state,
+                    vehicle,
+                    log,
+                    progress,
+                    t0,
+                    guard=guard,
+                    checkpointer=ckpt,
+                    first=first,
+                )
+                ckpt.write(state)
+            except KeyboardInterrupt:
+                state.end_reason = "interrupted"
+                raise
+            finally:
+                if state.step:
+                    progress.update(state, force=True)  # the final count, not the last 0.1 s tick
+                progress.close()
+                elapsed = time.monotonic() - t0
+                summary = state.summary()
+                summary.update(
+                    mission=mission.name,
+                    time_s=elapsed,
+                    steps_per_s=state.step / elapsed if elapsed > 0 else 0.0,
+                    log_dir=str(log_dir),
+                    link=guard.stats(),
+                    checkpoint=ckpt.stats(),
+                )
+                if not state.end_reason:
+                    summary["end_reason"] = "error"
+            vehicle.finish(mission.safety.end_action)
+            prepared = False
+        finally:
+            if prepared and vehicle is not None:
+                try:  # a crash or Ctrl-C in the loop: still bring the vehicle home
+                    vehicle.finish(mission.safety.end_action)
+                except Exception:  # noqa: BLE001 - the original error matters more
+                    pass
+            if vehicle is not None:
+                vehicle.close()
+            if mock is not None:
+                mock.stop()
+            if log is not None:
+                if summary:
+                    log.write({"type": "summary", **summary})
+                log.close()
+        summary["setup_s"] = time.monotonic() - t_start - summary.get("time_s", 0.0)
+        import numpy as np
+
+        np.save(log_dir / Q_FINAL, state.learner.q)
+        summary["kb"] = _join_kb(state, cfg, self.kb_path, self.kb, self.kb_before, mission)
+        _write_json(log_dir / SUMMARY, summary)
+        out.write(format_summary(summary) + "\n")
+        out.flush()
+        return FlightResult(ok=True, summary=summary, log_dir=log_dir, state=state)
+
+    def _settle_step_in_flight(
+        self, vehicle: Any, log: DecisionLog, guard: Any, t0: float
+    ) -> Move | None:
+        """The planner died between a setpoint and its logged outcome: settle that step once
+        (applied from where the vehicle is, or sent again). Returns the move to send first."""
+        from planner.flight.linkloss import listen, resolve
+
+        state = self.state
+        mv = state.next_move()
+        if mv is None:
+            return None
+        listen(vehicle)  # the detector's 2 Hz repeat, if the vehicle sits on a patient
+        rec = resolve(state, vehicle, mv, log, guard, why="resume")
+        if rec is None:
+            return mv
+        rec["t"] = round(time.monotonic() - t0, 6)
+        log.write(rec)
+        return None
+
+
+# ----------------------------------------------------------------------------------------------
+# Resume (issue 5: crash recovery)
+
+
+def _restore_vehicle(vehicle: Any, state: FlightState) -> None:
+    """A new bridge connection knows nothing of the flight so far: give it the obstacles the
+    flight has sensed (its gate and ``neighbours_blocked`` use them) and the finds (so a
+    patient's repeats while leaving its cell are not taken for a find next door).
+    Boundary note: ``_record_detection`` is the bridge's private helper; a public
+    ``Vehicle.restore(sensed_blocked, detections)`` would replace this."""
     import numpy as np
 
-    np.save(log_dir / Q_FINAL, state.learner.q)
-    summary["kb"] = _join_kb(state, cfg, kb_path, kb, kb_before, mission)
-    _write_json(log_dir / SUMMARY, summary)
-    out.write(format_summary(summary) + "\n")
-    out.flush()
-    return FlightResult(ok=True, summary=summary, log_dir=log_dir, state=state)
+    cells = {state.xy(int(c)) for c in np.flatnonzero(state.sensed)}
+    sb = getattr(vehicle, "sensed_blocked", None)
+    if isinstance(sb, set):
+        sb.update(cells)
+    rec = getattr(vehicle, "_record_detection", None)
+    if rec is not None:
+        for f in state.finds:
+            for p in f["patients"]:
+                rec((int(f["cell"][0]), int(f["cell"][1])), int(p))
+
+
+def _trim_torn_tail(path: Path) -> int:
+    """Cut a decision log after its last complete line (a kill mid-write) so appending keeps
+    every line whole; returns the bytes cut."""
+    data = path.read_bytes()
+    keep = data.rfind(b"\n") + 1
+    if keep < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(keep)
+    return len(data) - keep
+
+
+def _trim_tlog(path: Path) -> dict[str, Any]:
+    """Cut a telemetry log at its first damaged record (a kill mid-write), so records
+    appended after the restart stay readable by our reader and by mavlogdump.py."""
+    from bridge.tlog import read_tlog
+
+    if not path.exists():
+        return {"records": 0, "cut_bytes": 0}
+    reader = read_tlog(path)
+    n = sum(1 for _ in reader)
+    cut = 0
+    if reader.error_offset is not None:
+        size = path.stat().st_size
+        cut = size - int(reader.error_offset)
+        with open(path, "r+b") as f:
+            f.truncate(int(reader.error_offset))
+    return {"records": n, "cut_bytes": cut}
+
+
+def resume(opts: FlyOptions) -> FlightResult:
+    """``planner fly --resume LOG_DIR``: continue a flight whose planner died.
+
+    The state comes from ``checkpoint.qpck`` (or from the take-off, without one) plus every
+    step the decision log holds after it, re-applied with their logged outcomes (the decisions
+    are checked against the log on the way); the vehicle is the one the flight flew (the URL
+    in ``settings.json``, or ``--connect``); the decision log and ``flight.tlog`` are appended
+    to. At most the step in flight is lost, and it is settled once (see
+    :func:`planner.flight.linkloss.resolve`)."""
+    from planner.flight.checkpoint import CHECKPOINT, load
+    from planner.flight.decision_log import read_decision_log
+    from planner.mission import parse_mission
+
+    log_dir = Path(opts.resume or "")
+    src = str(log_dir)
+    if not (log_dir / DECISIONS).exists():
+        raise user_error(src, "--resume", f"no {DECISIONS}: not a flight log directory")
+    try:
+        settings = json.loads((log_dir / SETTINGS).read_text(encoding="utf-8"))
+        cfg = FlightConfig.from_dict(settings["flight"])
+    except FileNotFoundError:
+        raise user_error(str(log_dir / SETTINGS), "file", "missing: cannot resume") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise user_error(str(log_dir / SETTINGS), "file", f"unreadable ({exc})") from None
+    mfile = log_dir / MISSION_COPY
+    base = Path(settings.get("mission_file") or mfile).parent
+    if not base.exists():
+        base = log_dir
+    mission = parse_mission(mfile.read_text(encoding="utf-8"), str(mfile), base_dir=base)
+    url = opts.connect or settings.get("vehicle")
+    if not url or url == "mock":
+        raise user_error(
+            src,
+            "--resume",
+            "this flight flew the built-in mock inside the planner process, which died with "
+            "it; give --connect URL of the still-flying vehicle",
+        )
+    _trim_torn_tail(log_dir / DECISIONS)
+    header = None
+    steps: list[dict[str, Any]] = []
+    for rec in read_decision_log(log_dir / DECISIONS):
+        if rec["type"] == "header":
+            header = rec
+        elif rec["type"] == "step":
+            steps.append(rec)
+    if header is None:
+        raise user_error(
+            str(log_dir / DECISIONS), "--resume", "no header: the flight never took off"
+        )
+    for i, r in enumerate(steps):
+        if r["step"] != i + 1:
+            raise user_error(
+                str(log_dir / DECISIONS),
+                f"step {r['step']}",
+                f"out of order (expected step {i + 1})",
+            )
+    kb = None
+    if settings.get("kb_before"):
+        from planner.knowledge import KnowledgeBase
+
+        kb = KnowledgeBase.load(log_dir / settings["kb_before"], cfg.width, cfg.height)
+    state = FlightState(cfg, make_flight_learner(cfg, build_sr(kb, cfg)))
+    loop_before: dict[str, Any] = {}
+    ck = log_dir / CHECKPOINT
+    from_step = 0
+    if ck.exists():
+        _hdr, snap = load(ck)
+        try:
+            state.restore(snap["state"])
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            raise user_error(str(ck), "checkpoint", f"does not fit this flight ({exc})") from None
+        loop_before = snap.get("loop") or {}
+        from_step = state.step
+        if from_step > len(steps):
+            raise user_error(
+                str(ck),
+                "checkpoint",
+                f"is at step {from_step} but {DECISIONS} ends at step {len(steps)}",
+            )
+    else:
+        x0, y0 = header["start_cell"]
+        state.begin(state.state_of(x0, y0), header.get("start_neighbours"))
+    for r in steps[from_step:]:  # what the log knows beyond the checkpoint
+        mv = state.next_move()
+        want = (r["phase"], r["action"], list(r["target"]))
+        if mv is None or (mv.phase, mv.action, list(mv.target)) != want:
+            raise user_error(
+                str(log_dir / DECISIONS),
+                f"step {r['step']}",
+                "does not follow from the checkpoint (a log of another flight?)",
+            )
+        state.apply(mv, Outcome.from_dict(r["outcome"]))
+    if state.done:
+        raise user_error(src, "--resume", f"this flight is over ({state.end_reason})")
+    tl = _trim_tlog(log_dir / TLOG)
+    resumes = list(settings.get("resumes", []))
+    resumes.append(
+        {
+            "at": datetime.now(UTC).isoformat(timespec="seconds"),
+            "after_step": state.step,
+            "from_checkpoint_step": from_step,
+            "vehicle": url,
+        }
+    )
+    settings["resumes"] = resumes
+    _write_json(log_dir / SETTINGS, settings)
+    o = settings.get("options") or {}
+    merged = FlyOptions(
+        connect=url,
+        autopilot=opts.autopilot or o.get("autopilot"),
+        arm=opts.arm or bool(o.get("arm")),
+        backend=opts.backend or o.get("backend"),
+        log_dir=str(log_dir),
+        quiet=opts.quiet,
+        heartbeat_timeout_s=opts.heartbeat_timeout_s,
+        checkpoint_every_s=opts.checkpoint_every_s,
+        link_give_up_s=opts.link_give_up_s,
+        stream=opts.stream,
+    )
+    session = _Session(mission, cfg, state, log_dir, merged, settings)
+    session.resuming = True
+    session.loop_before = loop_before
+    session.t_last = float(steps[-1].get("t", 0.0)) if steps else 0.0
+    session.resume_info = {
+        "from_checkpoint_step": from_step,
+        "replayed_from_log": len(steps) - from_step,
+        "tlog": tl,
+    }
+    kb_path = settings.get("knowledge_base")
+    session.kb_path = Path(kb_path) if kb_path else None
+    session.kb, session.kb_before = kb, (len(kb) if kb is not None else None)
+    return session.run(use_mock=False, flavour=None, url=url)
 
 
 def _join_kb(

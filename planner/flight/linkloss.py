@@ -1,0 +1,275 @@
+"""Link loss in the flight loop, and putting a step in flight back on its feet (issue 5).
+
+:class:`LinkGuard` sits between :func:`planner.flight.loop.run_steps` and the bridge's
+:class:`~bridge.vehicle.Vehicle`:
+
+- **Detect.** Before each step, ``vehicle.link_ok()`` (the vehicle's heartbeat is younger than
+  ``safety.link_timeout_s``); during a step, the bridge's :class:`bridge.errors.LinkLost` (no
+  position report at all through every resend).
+- **Ride it out** (:meth:`LinkGuard.ride_out`). Stepping stops. The mission's link-loss action
+  (``hold``, ``rtl`` or ``land``) is sent as a fire-and-forget DO_SET_MODE once a second while
+  the link is down (an uplink that still works gets it through at once); when the vehicle talks
+  again and its heartbeat does not show that mode yet, it is commanded properly (ACKed, checked
+  on the heartbeat), so the action is always taken exactly once per loss. Then the planner takes
+  the vehicle back (``vehicle.prepare``: setpoint mode, altitude, centred on its cell) and goes
+  on. A link that stays down for ``give_up_s`` ends the flight with a one-line LinkLost; the
+  checkpoint and the logs let ``planner fly --resume`` continue it later.
+- **Re-resolve the step in flight** (:func:`resolve`). A step whose outcome was never seen
+  (``goto_cell`` raised ``LinkLost``, or the planner was killed) is settled by asking the
+  vehicle where it is (``vehicle.sense()`` after a short listen): at the move's target, the
+  step happened and is applied once with what the vehicle senses there (a patient there is a
+  find); still at the step's start cell, nothing happened and the same move is sent again (its
+  decision is reused, never re-drawn, so no step is counted twice and the random stream is
+  untouched); anywhere else (an RTL took it home, a hold stopped it a cell further), the vehicle
+  is flown back to the step's start cell along the shortest known free path (``reposition``
+  records in the decision log, not steps) and the move is sent again.
+
+The counts go to the flight summary's ``link`` section.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from bridge.errors import LinkLost
+from planner.flight.state import FlightState, Move, Outcome, bfs_path
+
+MAV_CMD_DO_SET_MODE = 176
+LISTEN_S = 0.6  # after a reconnect: long enough for the 2 Hz patient repeat at the cell
+
+
+class LinkGaveUp(LinkLost):
+    """The link stayed down for ``give_up_s``: the flight stops (resumable)."""
+
+
+class LinkGuard:
+    """Watches the link and rides out losses (see the module docstring)."""
+
+    def __init__(
+        self,
+        vehicle: Any,
+        action: str,
+        altitude_m: float,
+        timeout_s: float,
+        give_up_s: float | None = None,
+        log: Any = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.action = action
+        self.altitude_m = altitude_m
+        self.timeout_s = timeout_s
+        self.give_up_s = give_up_s if give_up_s is not None else max(60.0, 10.0 * timeout_s)
+        self.log = log
+        self.losses = 0
+        self.lost_s = 0.0
+        self.actions: list[dict[str, Any]] = []
+        self.resolved_applied = 0  # steps in flight that had happened (applied from sense)
+        self.resolved_resent = 0  # steps in flight that had not (the same move sent again)
+        self.repositions = 0  # cells flown to get back to the step's start cell
+        self.resumes = 0
+
+    def healthy(self) -> bool:
+        return bool(self.vehicle.link_ok())
+
+    # -- riding out a loss ----------------------------------------------------------------------
+
+    def _mode_for(self, action: str) -> str:
+        fl = self.vehicle.flavour
+        return {"hold": fl.hold_mode, "rtl": "RTL", "land": "LAND"}[action]
+
+    def _send_mode_nowait(self, mode: str) -> None:
+        """DO_SET_MODE without waiting for the ACK: while the link is down a blocking command
+        would stall the watch for seconds; the heartbeat tells us later whether it arrived."""
+        v = self.vehicle
+        p1, p2, p3 = v.flavour.set_mode_params(mode)
+        v.send(
+            v.link.mav.command_long_encode(
+                v.target_system, v.target_component, MAV_CMD_DO_SET_MODE, 0, p1, p2, p3, 0, 0, 0, 0
+            )
+        )
+
+    def ride_out(self, step: int, why: str) -> None:
+        """Stop stepping until the link is back; the link-loss action once; retake control."""
+        from bridge.errors import BridgeError
+
+        v = self.vehicle
+        self.losses += 1
+        t0 = time.monotonic()
+        mode = self._mode_for(self.action)
+        want = v.flavour.modes[mode]
+        entry: dict[str, Any] = {"action": self.action, "step": step, "why": why}
+        self._log({"type": "link_lost", "step": step, "why": why, "action": self.action})
+        next_try = 0.0
+        while True:
+            now = time.monotonic()
+            if now - t0 > self.give_up_s:
+                self.lost_s += now - t0
+                raise LinkGaveUp(
+                    f"the link to the vehicle on {v.link.url} stayed down for "
+                    f"{self.give_up_s:g} s; its link-loss action was {self.action}. "
+                    f"Resume later with: planner fly --resume LOG_DIR"
+                )
+            if now >= next_try:
+                try:
+                    self._send_mode_nowait(mode)
+                except (OSError, BridgeError):
+                    pass  # a socket error while the link is down: try again in a second
+                next_try = now + 1.0
+            try:
+                v.pump(0.05)
+            except BridgeError:
+                time.sleep(0.05)  # e.g. a TCP link closed by the other end: keep watching
+            if v.custom_mode == want and "at_s" not in entry:
+                entry["at_s"] = round(time.monotonic() - t0, 3)
+                entry["how"] = "sent while the link was down"
+            if v.link_ok() and v.last_heartbeat_age_s < min(1.5, self.timeout_s):
+                break  # heartbeats again
+        lost = time.monotonic() - t0
+        self.lost_s += lost
+        if v.custom_mode != want:
+            # the link is back before the action was seen: command it now, ACKed
+            v.finish(self.action)
+            entry["at_s"] = round(time.monotonic() - t0, 3)
+            entry["how"] = "commanded when the link returned"
+        self.actions.append(entry)
+        v.prepare(self.altitude_m)  # take the vehicle back: setpoint mode, altitude, centred
+        self._log(
+            {
+                "type": "link_back",
+                "step": step,
+                "lost_s": round(lost, 3),
+                "action": entry,
+                "cell": list(v.sense().cell),
+            }
+        )
+
+    def _log(self, rec: dict[str, Any]) -> None:
+        if self.log is not None:
+            self.log.write(rec)
+
+    def stats(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "losses": self.losses,
+            "time_without_link_s": round(self.lost_s, 3),
+            "failsafe_actions": list(self.actions),
+            "steps_in_flight_applied": self.resolved_applied,
+            "steps_in_flight_resent": self.resolved_resent,
+            "reposition_cells": self.repositions,
+            "resumes": self.resumes,
+        }
+        v = self.vehicle
+        counters = getattr(v, "counters", None)
+        if isinstance(counters, dict):
+            out["setpoint_retries"] = counters.get("retries", 0)
+            out["planner_stalls"] = counters.get("planner_stalls", 0)
+            out["bad_packets"] = counters.get("bad_packets", 0)
+        link = getattr(v, "link", None)
+        if link is not None and getattr(getattr(link, "mav", None), "signing", None) is not None:
+            try:
+                sc = link.signing_counts
+                if getattr(link.mav.signing, "secret_key", None) is not None:
+                    out["signing"] = dict(sc)
+            except Exception:  # noqa: BLE001 - counts are a report, never a failure
+                pass
+        return out
+
+    def absorb(self, d: dict[str, Any] | None) -> None:
+        """Carry the counts of an earlier run of the same flight (from its checkpoint)."""
+        if not d:
+            return
+        self.losses += int(d.get("losses", 0))
+        self.lost_s += float(d.get("time_without_link_s", 0.0))
+        self.actions = list(d.get("failsafe_actions", [])) + self.actions
+        self.resolved_applied += int(d.get("steps_in_flight_applied", 0))
+        self.resolved_resent += int(d.get("steps_in_flight_resent", 0))
+        self.repositions += int(d.get("reposition_cells", 0))
+        self.resumes += int(d.get("resumes", 0))
+
+
+# ----------------------------------------------------------------------------------------------
+# The step in flight
+
+
+def listen(vehicle: Any, seconds: float = LISTEN_S) -> None:
+    """Let telemetry in for a moment (the detector repeats a patient at 2 Hz)."""
+    if hasattr(vehicle, "pump"):
+        end = time.monotonic() + seconds
+        while (now := time.monotonic()) < end:
+            vehicle.pump(end - now)
+
+
+def sensed(vehicle: Any) -> tuple[tuple[int, int], list[bool] | None, list[int]]:
+    rep = vehicle.sense()
+    cell = (int(rep.cell[0]), int(rep.cell[1]))
+    nb = getattr(rep, "neighbours_blocked", None)
+    dets = [int(d) for d in (getattr(rep, "detections", None) or [])]
+    return cell, (None if nb is None else [bool(b) for b in nb]), dets
+
+
+def resolve(
+    state: FlightState,
+    vehicle: Any,
+    move: Move,
+    log: Any = None,
+    guard: LinkGuard | None = None,
+    why: str = "link",
+) -> dict[str, Any] | None:
+    """Settle ``move``, whose outcome was never seen (see the module docstring). Returns the
+    step's decision-log record if the step had happened (it is then applied; the caller logs
+    it), else None (the caller sends ``move`` again). ``log`` gets the reposition records."""
+    cell, nb, dets = sensed(vehicle)
+    s_v = state.state_of(*cell) if state.in_grid(*cell) else -1
+    if tuple(cell) == tuple(move.target) and s_v != state.s:
+        out = Outcome(cell=cell, moved=True, blocked=False, detections=dets, neighbours_blocked=nb)
+        rec = state.apply(move, out)
+        rec["resolved"] = why  # the outcome came from sense(), after the fact (the caller logs)
+        if guard is not None:
+            guard.resolved_applied += 1
+        return rec
+    if guard is not None:
+        guard.resolved_resent += 1
+    if s_v != state.s:
+        n = reposition(state, vehicle, log, why)
+        if guard is not None:
+            guard.repositions += n
+    return None
+
+
+def reposition(state: FlightState, vehicle: Any, log: Any = None, why: str = "link") -> int:
+    """Fly the vehicle back to ``state.s`` along the shortest known free path; these flights
+    are not steps (the learner did not choose them). Returns the cells flown."""
+    from bridge.errors import BridgeError
+
+    flown = 0
+    for _attempt in range(4 * state.cfg.n_states):
+        cell, _nb, _d = sensed(vehicle)
+        if not state.in_grid(*cell):
+            raise BridgeError(f"the vehicle is at cell {cell}, off the search grid")
+        here = state.state_of(*cell)
+        if here == state.s:
+            return flown
+        free = (state.mission_known == 0) & (state.sensed == 0)
+        path = bfs_path(free & (state.visited == 1), state.w, state.h, here, state.s)
+        if not path:
+            path = bfs_path(free, state.w, state.h, here, state.s)
+        if not path:
+            raise BridgeError(
+                f"cannot fly the vehicle from cell {cell} back to cell "
+                f"{state.xy(state.s)}: no known free path"
+            )
+        nx, ny = state.xy(path[0])
+        o = vehicle.goto_cell(nx, ny)
+        flown += 1
+        if log is not None:
+            log.write(
+                {
+                    "type": "reposition",
+                    "after_step": state.step,
+                    "why": why,
+                    "target": [nx, ny],
+                    "cell": [int(o.cell[0]), int(o.cell[1])],
+                    "moved": bool(o.moved),
+                }
+            )
+    raise BridgeError(f"could not fly the vehicle back to cell {state.xy(state.s)}")
