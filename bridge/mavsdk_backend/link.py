@@ -1,0 +1,168 @@
+"""MAVSDK on our own socket: its ``raw://`` connection, fed and drained by a pymavlink link.
+
+MAVSDK 4.x can run a connection whose bytes the application moves itself
+(``add_any_connection("raw://")``, ``pass_received_raw_bytes``,
+``subscribe_raw_bytes_to_be_sent``). We use that so that one socket carries everything and we see
+every byte in both directions:
+
+* in: a reader thread runs :class:`bridge.mavlink.Link` (URL parsing, socket, fast decoding,
+  counters, the autopilot-heartbeat watch); every packet goes to the ``.tlog``, then to the tap
+  (``on_message``: detector, proximity, STATUSTEXT, home, which MAVSDK's plugins do not expose),
+  then, byte for byte, into MAVSDK. The tap sees a packet before MAVSDK does, so senses that
+  precede an arrival position on the wire are recorded before MAVSDK's position callback fires;
+* out: MAVSDK's packets (commands, its 20 Hz offboard stream, its heartbeat) are written to the
+  socket and to the ``.tlog`` as they are handed to us: the log holds exactly what went out.
+
+MAVSDK identifies as system 255 / component 190 here (``Configuration.create_manual``), the id
+the pymavlink backend uses, so ``.tlog`` direction (source 255 = out) and replay hold unchanged.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from bridge.errors import BridgeError
+from bridge.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
+
+_V1, _V2 = 0xFE, 0xFD
+
+
+def split_packets(data: bytes) -> list[tuple[int, bytes]]:
+    """``(msgid, packet)`` for each whole MAVLink packet in ``data`` (MAVSDK hands over one at a
+    time; splitting anyway keeps one packet per ``.tlog`` record). A stray tail is kept whole
+    with msgid -1."""
+    out: list[tuple[int, bytes]] = []
+    pos, n = 0, len(data)
+    while pos < n:
+        magic = data[pos]
+        if magic == _V2 and n - pos >= 10:
+            size = 12 + data[pos + 1] + (13 if data[pos + 2] & 0x01 else 0)
+            msgid = data[pos + 7] | (data[pos + 8] << 8) | (data[pos + 9] << 16)
+        elif magic == _V1 and n - pos >= 6:
+            size = 8 + data[pos + 1]
+            msgid = data[pos + 5]
+        else:
+            out.append((-1, bytes(data[pos:])))
+            break
+        out.append((msgid, bytes(data[pos : pos + size])))
+        pos += size
+    return out
+
+
+class MavsdkLink:
+    """A pymavlink :class:`Link` that carries a MAVSDK instance's traffic (module docstring).
+
+    ``start()`` runs the reader thread; ``close()`` stops it, destroys MAVSDK, closes the socket.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        tlog: Any = None,
+        system_id: int = GCS_SYSTEM_ID,
+        component_id: int = GCS_COMPONENT_ID,
+    ) -> None:
+        from mavsdk import Configuration, Mavsdk
+
+        self.url = url
+        self.tlog = tlog
+        self.link = Link(url, tlog=tlog, source_system=system_id, source_component=component_id)
+        self.on_message: Callable[[Any], None] | None = None  # the tap (reader thread)
+        self.msgs_out = 0
+        self.bytes_out = 0
+        self.out_by_id: dict[int, int] = {}
+        self.fed = 0  # packets handed to MAVSDK
+        self.not_fed = 0  # other systems' packets, kept from MAVSDK (it flies one vehicle)
+        self.reader_error: str | None = None
+        self._out_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._closed = False
+        # always_send_heartbeats: MAVSDK's own 1 Hz GCS heartbeat (udpout peers learn us)
+        self.sdk = Mavsdk(Configuration.create_manual(system_id, component_id, True))
+        # subscribe before the connection exists, so not even MAVSDK's first packet is lost
+        self.sdk.subscribe_raw_bytes_to_be_sent(self._on_out)
+        result = self.sdk.add_any_connection("raw://")
+        if int(result) != 0:  # ConnectionResult.SUCCESS
+            self.sdk.destroy()
+            self.link.close()
+            raise BridgeError(f"MAVSDK refused its raw connection for {url}: {result!r}")
+        self.link.on_message = self._on_in
+
+    # -- traffic --------------------------------------------------------------------------------
+
+    def _on_in(self, msg: Any) -> None:
+        # reader thread (or the caller's during wait_heartbeat): tap first, then MAVSDK
+        tap = self.on_message
+        if tap is not None:
+            tap(msg)
+        vs = self.link.vehicle_sysid
+        if vs is not None and msg.get_srcSystem() != vs:
+            self.not_fed += 1
+            return
+        if not self._closed:
+            self.sdk.pass_received_raw_bytes(bytes(msg.get_msgbuf()))
+            self.fed += 1
+
+    def _on_out(self, data: bytes) -> None:
+        # MAVSDK's threads: an exception here would only print inside ctypes, so none escapes
+        try:
+            with self._out_lock:
+                if self._closed:
+                    return
+                for msgid, pkt in split_packets(data):
+                    self.link.conn.write(pkt)
+                    self.msgs_out += 1
+                    self.bytes_out += len(pkt)
+                    self.out_by_id[msgid] = self.out_by_id.get(msgid, 0) + 1
+                    if self.tlog is not None:
+                        self.tlog.write(pkt)
+        except Exception:  # noqa: BLE001 - a closing socket or a full buffer: MAVSDK resends
+            pass
+
+    def send_pymavlink(self, msg: Any) -> None:
+        """Send a pymavlink message on the same socket (used only before MAVSDK has a system:
+        our heartbeat while waiting for the vehicle's)."""
+        with self._out_lock:
+            self.link.send(msg)
+
+    # -- reader ---------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._reader is None:
+            self._reader = threading.Thread(target=self._run, name="mavsdk-rx", daemon=True)
+            self._reader.start()
+
+    def _run(self) -> None:
+        recv = self.link.recv_batch
+        while not self._stop.is_set():
+            try:
+                recv(0.05)
+            except BridgeError as e:  # e.g. a TCP peer closed: keep the message, slow down
+                self.reader_error = str(e)
+                time.sleep(0.1)
+            except Exception as e:  # noqa: BLE001 - the flight must see a link loss, not a crash
+                self.reader_error = f"{type(e).__name__}: {e}"
+                time.sleep(0.1)
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._stop.set()
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(timeout=2.0)
+        # MAVSDK before the socket: it may still hand over bytes while shutting down
+        self.sdk.destroy()
+        with self._out_lock:
+            self._closed = True
+        self.link.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed

@@ -1,0 +1,802 @@
+"""The planner's vehicle flown through MAVSDK: the interface of :class:`bridge.vehicle.Vehicle`.
+
+What goes through which MAVSDK plugin (docs/BACKENDS.md has the table):
+
+* arming and take-off: ``Action.arm``, ``Action.set_takeoff_altitude`` + ``Action.takeoff``;
+  end of flight: ``Action.return_to_launch`` / ``Action.land`` / ``Offboard.stop`` (hold);
+* position setpoints: ``Offboard.set_position_ned(PositionNedYaw)``, ``Offboard.start``; MAVSDK
+  sends each setpoint at once and then repeats it at 20 Hz (what PX4 needs);
+* position: ``Telemetry.subscribe_position_velocity_ned`` (LOCAL_POSITION_NED);
+* what MAVSDK does not expose - the detector (NAMED_VALUE_INT "PATIENT" from component 191),
+  proximity (DISTANCE_SENSOR, OBSTACLE_DISTANCE), the mock's "target blocked" STATUSTEXT, the
+  vehicle's local frame (HOME_POSITION / GPS_GLOBAL_ORIGIN), yaw and the heartbeat mode - is read
+  by our tap on the same byte stream (:mod:`bridge.mavsdk_backend.link`), before MAVSDK gets it.
+
+Step semantics, safety gates, detections and senses are those of the pymavlink backend (see
+:mod:`bridge.vehicle`): the gate (:func:`bridge.safety.check_setpoint`) refuses a cell without any
+traffic; an arrival is a position report newer than the setpoint inside the acceptance radius.
+
+Where MAVSDK differs, the backend makes up for it:
+
+* **no MAVLink signing**: a signing key makes :func:`connect_mavsdk_vehicle` refuse to connect,
+  unless ``allow_unsigned=True`` (then a warning is printed and ``signing`` reads
+  ``"unsigned (mavsdk)"``);
+* **MAVSDK keeps streaming the last setpoint** whatever the Python side does: a watchdog thread
+  calls ``Offboard.stop()`` (PX4 HOLD, stream ends) when no planner call has come for
+  ``settings.watchdog_s``. The next ``goto_cell`` re-enters offboard at the current cell, but
+  only if the vehicle is still in the HOLD we left it in (a pilot who took over keeps control).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable
+from typing import Any
+
+from bridge.errors import BridgeError, LinkLost
+from bridge.flavours.base import NOT_ARMED_MESSAGE, climb_timeout_s
+from bridge.flavours.px4 import PX4
+from bridge.geo import GeoFrame
+from bridge.mavlink import AUTOPILOT_COMPONENT_ID
+from bridge.mavsdk_backend.link import MavsdkLink
+from bridge.safety import SafetyLimits, check_setpoint
+from bridge.sensing import N_DIRECTIONS, Proximity, neighbour_cell, parse_detection
+from bridge.tlog import TlogWriter
+from bridge.vehicle import BLOCKED_TEXT, BridgeSettings, CellOutcome, SenseReport
+
+SET_POSITION_TARGET_LOCAL_NED = 84
+NO_SIGNING_MESSAGE = (
+    "the mavsdk backend cannot sign MAVLink (MAVSDK has no message signing), but a signing key "
+    "is configured: refusing to fly unsigned. Use --backend pymavlink for a signed link, or "
+    "allow an unsigned MAVSDK link explicitly (allow_unsigned)"
+)
+_AUTOPILOT_ONLY = frozenset(
+    {"HEARTBEAT", "ATTITUDE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "SYS_STATUS"}
+)
+
+
+def _mavsdk_error(what: str, exc: BaseException, hint: str = "") -> BridgeError:
+    res = getattr(exc, "_result", None) or getattr(exc, "result", None)
+    name = getattr(res, "name", None) or str(exc).strip().splitlines()[0]
+    return BridgeError(f"MAVSDK {what} failed: {name}{hint}")
+
+
+class MavsdkVehicle:
+    """A PX4 vehicle flown through MAVSDK (module docstring); same API as ``Vehicle``."""
+
+    flavour_name = "px4"
+    backend = "mavsdk"
+
+    def __init__(
+        self,
+        mlink: MavsdkLink,
+        system: Any,
+        geo: GeoFrame,
+        safety: SafetyLimits,
+        *,
+        settings: BridgeSettings | None = None,
+        arm: bool = False,
+        known_blocked: Iterable[tuple[int, int]] = (),
+        tlog: TlogWriter | None = None,
+        owns_tlog: bool = False,
+        signing: str = "off",
+    ) -> None:
+        from mavsdk.plugins.action import Action
+        from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+        from mavsdk.plugins.telemetry import Telemetry
+
+        self.mlink = mlink
+        self.link = mlink.link
+        self.system = system
+        self.geo = geo
+        self.safety = safety
+        self.settings = settings or BridgeSettings()
+        self.arm = arm
+        self.tlog = tlog
+        self._owns_tlog = owns_tlog
+        self.signing = signing
+        self.sysid = int(self.link.vehicle_sysid or system.get_system_id())
+        self._PositionNedYaw = PositionNedYaw
+        self.action = Action(system)
+        self.offboard = Offboard(system)
+        self.telemetry = Telemetry(system)
+        self._cond = threading.Condition()
+        # tap state (reader thread), read under _cond
+        hb = self.link.vehicle_heartbeat
+        self.custom_mode: int = int(hb.custom_mode) if hb is not None else 0
+        self.base_mode: int = int(hb.base_mode) if hb is not None else 0
+        self.yaw_rad: float | None = None
+        self.battery_pct: int | None = None
+        self.proximity = Proximity(geo.cell_m, geo.heading_deg)
+        self.local_offset: tuple[float, float] = (0.0, 0.0)
+        self.local_offset_source: str | None = None
+        self._blocked_events = 0
+        self._tap_pos_time = 0.0  # receive time of the latest LOCAL_POSITION_NED on the wire
+        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=20)
+        # MAVSDK telemetry state
+        self._raw_local: tuple[float, float, float] | None = None
+        self.position_ned: tuple[float, float, float] | None = None  # mission frame
+        self._pos_count = 0
+        self._pos_time = 0.0
+        # grid state
+        self.altitude_m: float | None = None
+        self.cell: tuple[int, int] | None = None
+        self.known_blocked: set[tuple[int, int]] = {tuple(c) for c in known_blocked}  # type: ignore[misc]
+        self.sensed_blocked: set[tuple[int, int]] = set()
+        self._dets_by_cell: dict[tuple[int, int], list[int]] = {}
+        self.found: dict[int, tuple[int, int]] = {}
+        self._in_transit = False
+        self._from_cell: tuple[int, int] | None = None
+        self._transit_dets: list[int] = []
+        # counters
+        self.setpoints_sent = 0
+        self.retries = 0
+        self.gate_refusals: dict[str, int] = {}
+        self.vehicle_refusals = 0
+        self.ignored_msgs = 0
+        self.detection_msgs = 0
+        self.watchdog_holds = 0
+        self.offboard_resumes = 0
+        # offboard control: one planner call or the watchdog at a time
+        self._ctl = threading.RLock()
+        self._offboard_on = False
+        self._held_by_watchdog = False
+        self._last_kick = time.monotonic()
+        self._closed = False
+        self._dispatch = {
+            "HEARTBEAT": self._on_heartbeat,
+            "ATTITUDE": self._on_attitude,
+            "DISTANCE_SENSOR": self._on_proximity,
+            "OBSTACLE_DISTANCE": self._on_proximity,
+            "NAMED_VALUE_INT": self._on_named_value_int,
+            "STATUSTEXT": self._on_statustext,
+            "SYS_STATUS": self._on_sys_status,
+            "HOME_POSITION": self._on_home_position,
+            "GPS_GLOBAL_ORIGIN": self._on_global_origin,
+            "LOCAL_POSITION_NED": self._on_tap_local_position,
+        }
+        mlink.on_message = self._on_message
+        self._pos_sub = self.telemetry.subscribe_position_velocity_ned(self._on_position)
+        self._watchdog = threading.Thread(target=self._watch, name="mavsdk-watchdog", daemon=True)
+        self._watchdog.start()
+
+    # -- properties ---------------------------------------------------------------------------
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & 128)
+
+    @property
+    def mode(self) -> str:
+        names = {v: k for k, v in PX4.modes.items()}
+        return names.get(self.custom_mode, f"mode {self.custom_mode:#x}")
+
+    @property
+    def last_heartbeat_age_s(self) -> float:
+        """Seconds since the vehicle's last heartbeat (link-loss watch)."""
+        return time.monotonic() - self.link.last_vehicle_heartbeat
+
+    def link_ok(self) -> bool:
+        return self.last_heartbeat_age_s < self.safety.link_timeout_s
+
+    @property
+    def counters(self) -> dict[str, Any]:
+        ln, ml = self.link, self.mlink
+        sp_out = ml.out_by_id.get(SET_POSITION_TARGET_LOCAL_NED, 0)
+        return {
+            "msgs_in": ln.msgs_in,
+            "msgs_out": ln.msgs_out + ml.msgs_out,
+            "bytes_in": ln.bytes_in,
+            "bytes_out": ln.bytes_out + ml.bytes_out,
+            "bad_packets": ln.bad_packets,
+            "setpoints": self.setpoints_sent,
+            "retries": self.retries,
+            "gate_refusals": dict(self.gate_refusals),
+            "vehicle_refusals": self.vehicle_refusals,
+            # MAVSDK's own repeats of the current setpoint (its 20 Hz offboard stream)
+            "stream_setpoints": max(0, sp_out - self.setpoints_sent),
+            "watchdog_pauses": self.watchdog_holds,
+            "planner_stalls": self.watchdog_holds,
+            "offboard_resumes": self.offboard_resumes,
+            "ignored_msgs": self.ignored_msgs + ml.not_fed,
+            "detection_msgs": self.detection_msgs,
+        }
+
+    def _kick(self) -> None:
+        self._last_kick = time.monotonic()
+
+    # -- the tap (reader thread) --------------------------------------------------------------
+
+    def _on_message(self, msg: Any) -> None:
+        if msg.get_srcSystem() != self.sysid:
+            self.ignored_msgs += 1
+            return
+        t = msg.get_type()
+        h = self._dispatch.get(t)
+        if h is None:
+            return
+        if t in _AUTOPILOT_ONLY and msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            self.ignored_msgs += 1
+            return
+        with self._cond:
+            h(msg)
+            self._cond.notify_all()
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        self.custom_mode = int(msg.custom_mode)
+        self.base_mode = int(msg.base_mode)
+
+    def _on_attitude(self, msg: Any) -> None:
+        if math.isfinite(msg.yaw):
+            self.yaw_rad = msg.yaw
+
+    def _on_tap_local_position(self, msg: Any) -> None:
+        if msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
+            self._tap_pos_time = self.link.batch_time
+
+    def _on_proximity(self, msg: Any) -> None:
+        yaw = self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad
+        self.proximity.update(msg, yaw, self.link.batch_time)
+
+    def _on_named_value_int(self, msg: Any) -> None:
+        pid = parse_detection(msg, self.settings.detector_component)
+        if pid is None:
+            return
+        self.detection_msgs += 1
+        if not self._in_transit:
+            if self.cell is not None:
+                self._record_detection(self.cell, pid)
+            return
+        frm = self._from_cell
+        if frm is not None and pid in self._dets_by_cell.get(frm, ()):
+            return  # a repeat for the patient of the cell being left
+        self._transit_dets.append(pid)
+
+    def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
+        lst = self._dets_by_cell.setdefault(cell, [])
+        if pid not in lst:
+            lst.append(pid)
+        self.found.setdefault(pid, cell)
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+        self.statustexts.append((time.monotonic(), int(msg.severity), text))
+        if BLOCKED_TEXT in text.lower() and msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
+            self._blocked_events += 1
+
+    def _on_sys_status(self, msg: Any) -> None:
+        if msg.battery_remaining >= 0:
+            self.battery_pct = int(msg.battery_remaining)
+
+    def _set_offset(self, north: float, east: float, source: str) -> None:
+        if not self.settings.use_home_offset:
+            return
+        dn = north if abs(north) >= 0.05 else 0.0  # below lat/lon resolution: rounding noise
+        de = east if abs(east) >= 0.05 else 0.0
+        self.local_offset = (dn, de)
+        self.local_offset_source = source
+        if self._raw_local is not None:
+            x, y, z = self._raw_local
+            self.position_ned = (x + dn, y + de, z)
+
+    def _on_home_position(self, msg: Any) -> None:
+        if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
+            return
+        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
+        self._set_offset(n - msg.x, e - msg.y, "HOME_POSITION")
+
+    def _on_global_origin(self, msg: Any) -> None:
+        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
+        self._set_offset(n, e, "GPS_GLOBAL_ORIGIN")
+
+    # -- MAVSDK telemetry (MAVSDK's callback thread) ------------------------------------------
+
+    def _on_position(self, pv: Any, _user_data: Any = None) -> None:
+        p = pv.position
+        x, y, z = p.north_m, p.east_m, p.down_m
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return  # no estimate (or hostile input): no position at all
+        with self._cond:
+            dn, de = self.local_offset
+            self._raw_local = (x, y, z)
+            self.position_ned = (x + dn, y + de, z)
+            self._pos_count += 1
+            self._pos_time = time.monotonic()
+            self._cond.notify_all()
+
+    # -- waiting ------------------------------------------------------------------------------
+
+    def _wait(self, pred: Any, deadline: float) -> bool:
+        """Wait (kicking the watchdog) until ``pred()`` holds under the lock or ``deadline``."""
+        with self._cond:
+            while not pred():
+                now = time.monotonic()
+                if now >= deadline:
+                    return False
+                self._last_kick = now
+                self._cond.wait(min(deadline - now, 0.25))
+            return True
+
+    def wait_until(self, pred: Any, timeout_s: float, what: str) -> None:
+        if not self._wait(pred, time.monotonic() + timeout_s):
+            raise BridgeError(
+                f"timed out after {timeout_s:g} s waiting for {what} on {self.link.url}"
+                + self._recent_text_hint()
+            )
+
+    def _recent_text_hint(self, window_s: float = 5.0) -> str:
+        now = time.monotonic()
+        texts = [t for (ts, _sev, t) in list(self.statustexts) if now - ts <= window_s]
+        return f" (vehicle says: {texts[-1]})" if texts else ""
+
+    def wait_position(self) -> tuple[float, float, float]:
+        self.wait_until(
+            lambda: self.position_ned is not None,
+            self.settings.position_timeout_s,
+            "a position report (MAVSDK telemetry, LOCAL_POSITION_NED)",
+        )
+        assert self.position_ned is not None
+        return self.position_ned
+
+    def to_vehicle_ne(self, north: float, east: float) -> tuple[float, float]:
+        dn, de = self.local_offset
+        return (north - dn, east - de)
+
+    # -- commands through MAVSDK --------------------------------------------------------------
+
+    def _call(self, what: str, fn: Any, *args: Any) -> Any:
+        from mavsdk import MavsdkError
+
+        self._kick()
+        try:
+            return fn(*args)
+        except MavsdkError as e:
+            raise _mavsdk_error(what, e, self._recent_text_hint()) from None
+        finally:
+            self._kick()
+
+    def _setpoint(self, north: float, east: float, down: float) -> None:
+        ln, le = self.to_vehicle_ne(north, east)
+        yaw_deg = math.degrees(self.geo.yaw_rad)
+        self._call(
+            "Offboard.set_position_ned",
+            self.offboard.set_position_ned,
+            self._PositionNedYaw(ln, le, down, yaw_deg),
+        )
+
+    # -- the planner's API --------------------------------------------------------------------
+
+    def set_known_blocked(self, cells: Iterable[tuple[int, int]]) -> None:
+        self.known_blocked = {tuple(c) for c in cells}  # type: ignore[misc]
+
+    def prepare(self, altitude_m: float) -> None:
+        """Arm (``Action.arm``), take off (``Action.takeoff``), enter offboard at ``altitude_m``
+        above the current position (``Offboard.start``) and centre on the current cell."""
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise BridgeError(f"flight altitude {altitude_m!r} must be a positive number")
+        if altitude_m > self.safety.max_alt_m:
+            raise BridgeError(
+                f"flight altitude {altitude_m:g} m is above the mission's "
+                f"maximum of {self.safety.max_alt_m:g} m"
+            )
+        if not self.armed and not self.arm:
+            raise BridgeError(NOT_ARMED_MESSAGE)  # before any command goes out
+        s = self.settings
+        with self._ctl:
+            self.altitude_m = float(altitude_m)
+            self._kick()
+            n, e, _ = self.wait_position()
+            if s.use_home_offset and self.local_offset_source is None:
+                # MAVSDK asks for HOME_POSITION itself; the tap places the local frame with it
+                self._wait(
+                    lambda: self.local_offset_source is not None,
+                    time.monotonic() + s.home_timeout_s,
+                )
+                assert self.position_ned is not None
+                n, e, _ = self.position_ned
+            climb_s = climb_timeout_s(altitude_m, s.climb_mps, s.arrival_base_s)
+            in_air = self.armed and self.position_ned is not None and -self.position_ned[2] > 0.5
+            if not self.armed:
+                self._call("Action.arm", self.action.arm)
+                self.wait_until(lambda: self.armed, 5.0, "the heartbeat to show armed")
+            if not in_air:
+                self._call(
+                    "Action.set_takeoff_altitude", self.action.set_takeoff_altitude, altitude_m
+                )
+                self._call("Action.takeoff", self.action.takeoff)
+                tol = max(0.5, 0.05 * altitude_m)
+                self.wait_until(
+                    lambda: (
+                        self.position_ned is not None and -self.position_ned[2] >= altitude_m - tol
+                    ),
+                    climb_s,
+                    f"the take-off to {altitude_m:g} m",
+                )
+            # PX4 takes OFFBOARD only with a live stream: set one (MAVSDK repeats it), then start
+            self._setpoint(n, e, -altitude_m)
+            self._start_offboard()
+            self.wait_until(
+                lambda: (
+                    self.position_ned is not None
+                    and abs(-self.position_ned[2] - altitude_m) <= max(0.5, 0.05 * altitude_m)
+                ),
+                climb_s,
+                f"the vehicle to reach {altitude_m:g} m altitude",
+            )
+            assert self.position_ned is not None
+            n, e, _ = self.position_ned
+            cell = self.geo.ned_to_cell(n, e)
+            if not self.geo.in_grid(*cell):
+                raise BridgeError(
+                    f"the vehicle is {n:.1f} m north, {e:.1f} m east of the mission origin, "
+                    f"outside the {self.geo.width}x{self.geo.height} grid; fly it into the area "
+                    "first"
+                )
+            self.cell = cell
+            self._fly(cell, from_cell=cell)
+
+    def _start_offboard(self) -> None:
+        self._call("Offboard.start", self.offboard.start)
+        want = PX4.modes["OFFBOARD"]
+        self.wait_until(lambda: self.custom_mode == want, 3.0, "the heartbeat to show OFFBOARD")
+        self._offboard_on = True
+        self._held_by_watchdog = False
+
+    def _resume_after_stall(self) -> None:
+        """The watchdog stopped offboard (HOLD): take control back only if nobody else did."""
+        if self.custom_mode != PX4.modes["HOLD"]:
+            raise BridgeError(
+                f"the vehicle left HOLD (now {self.mode}) while the planner was stalled: someone "
+                "else has control, the planner does not take it back"
+            )
+        assert self.cell is not None and self.altitude_m is not None
+        n, e, d = self.geo.cell_to_ned(self.cell[0], self.cell[1], self.altitude_m)
+        self._setpoint(n, e, d)
+        self._start_offboard()
+        self.offboard_resumes += 1
+
+    def goto_cell(self, x: int, y: int) -> CellOutcome:
+        """One grid step: the safety gate, then a setpoint and the wait for arrival."""
+        t0 = time.perf_counter()
+        if self.cell is None or self.altitude_m is None:
+            raise BridgeError("call prepare() before goto_cell()")
+        with self._ctl:
+            self._kick()
+            cur = self.cell
+            gate = check_setpoint(
+                self.geo,
+                self.safety,
+                x,
+                y,
+                self.altitude_m,
+                self.known_blocked,
+                self.sensed_blocked,
+                cur,
+                self.settings.adjacent_only,
+            )
+            if not gate.allowed:
+                self.gate_refusals[gate.reason] = self.gate_refusals.get(gate.reason, 0) + 1
+                return CellOutcome(
+                    cur, False, True, [], self._neighbours(cur), time.perf_counter() - t0,
+                    0, gate.reason, False,
+                )  # fmt: skip
+            if self._held_by_watchdog:
+                self._resume_after_stall()
+            out = self._fly((int(x), int(y)), from_cell=cur)
+            out.elapsed_s = time.perf_counter() - t0
+            return out
+
+    def _fly(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
+        with self._cond:
+            self._in_transit, self._from_cell, self._transit_dets = True, from_cell, []
+        try:
+            return self._fly_inner(target, from_cell)
+        finally:
+            with self._cond:
+                self._in_transit = False
+                for pid in self._transit_dets:  # only on an exception: keep the find here
+                    self._record_detection(from_cell, pid)
+                self._transit_dets = []
+
+    def _fly_inner(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
+        s = self.settings
+        assert self.altitude_m is not None
+        n, e, d = self.geo.cell_to_ned(target[0], target[1], self.altitude_m)
+        radius2 = (s.acceptance_frac * self.geo.cell_m) ** 2
+        timeout = s.arrival_timeout_s(self.geo.cell_m)
+        retries = 0
+        with self._cond:
+            blocked_before = self._blocked_events
+            pos_before = self._pos_count
+        t_send = time.monotonic()
+
+        def arrived_or_refused() -> bool:
+            if self._blocked_events != blocked_before:
+                return True
+            p = self.position_ned
+            return (
+                self._pos_count != pos_before
+                and p is not None
+                and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
+            )
+
+        self._setpoint(n, e, d)
+        self.setpoints_sent += 1
+        while not self._wait(arrived_or_refused, time.monotonic() + timeout):
+            if retries >= s.max_retries:
+                break
+            retries += 1
+            self.retries += 1
+            self._setpoint(n, e, d)
+            self.setpoints_sent += 1
+        with self._cond:
+            refused = self._blocked_events != blocked_before
+            p = self.position_ned
+            moved_pos = self._pos_count != pos_before
+        arrived = (
+            not refused
+            and moved_pos
+            and p is not None
+            and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
+        )
+        if refused:
+            self.vehicle_refusals += 1
+            self.sensed_blocked.add(target)
+            return self._stay(from_cell, retries, "vehicle_refused")
+        if not arrived:
+            if p is None or not moved_pos:
+                raise LinkLost(
+                    f"no position from the vehicle on {self.link.url} for "
+                    f"{timeout * (retries + 1):.1f} s while flying to cell {target}"
+                )
+            where = self.geo.ned_to_cell(p[0], p[1])
+            if where == from_cell and where != target:
+                return self._stay(from_cell, retries, "no_progress")
+            if where != target:
+                raise BridgeError(
+                    f"the vehicle did not reach cell {target} after {retries} resends; it is "
+                    f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)"
+                )
+        since = t_send
+        if not math.isinf(s.speed_mps):
+            since = self._wait_centre(n, e)
+        if s.settle_s > 0:
+            self._wait(lambda: False, time.monotonic() + s.settle_s)
+        if self.proximity.stale(since):
+            self._wait(
+                lambda: not self.proximity.stale(since), time.monotonic() + s.sense_timeout_s
+            )
+        with self._cond:
+            self.cell = target
+            for pid in self._transit_dets:
+                self._record_detection(target, pid)
+            self._transit_dets = []
+            fresh = [self.proximity.stamp[a] >= since for a in range(N_DIRECTIONS)]
+            blocked = list(self.proximity.blocked)
+            dets = list(self._dets_by_cell.get(target, ()))
+        for a in range(N_DIRECTIONS):
+            if fresh[a]:
+                c = neighbour_cell(target[0], target[1], a)
+                if blocked[a]:
+                    self.sensed_blocked.add(c)
+                else:
+                    self.sensed_blocked.discard(c)  # dynamic obstacles move away too
+        return CellOutcome(
+            target, target != from_cell, False, dets, self._neighbours(target), 0.0, retries,
+            "", True,
+        )  # fmt: skip
+
+    def _wait_centre(self, n: float, e: float) -> float:
+        """Moving vehicle: wait (at most approach_s) for a position near the centre; the senses
+        count from the wire time of the position that showed it (the tap's stamp)."""
+        s = self.settings
+        r2 = (s.centre_frac * self.geo.cell_m) ** 2
+
+        def at_centre() -> bool:
+            p = self.position_ned
+            return p is not None and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= r2
+
+        if self._wait(at_centre, time.monotonic() + s.approach_s(self.geo.cell_m)):
+            return min(self._tap_pos_time, self._pos_time)
+        return time.monotonic()
+
+    def _stay(self, cell: tuple[int, int], retries: int, reason: str) -> CellOutcome:
+        with self._cond:
+            for pid in self._transit_dets:
+                self._record_detection(cell, pid)
+            self._transit_dets = []
+        return CellOutcome(
+            cell, False, True, [], self._neighbours(cell), 0.0, retries, reason, True
+        )
+
+    def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
+        out = []
+        for a in range(N_DIRECTIONS):
+            c = neighbour_cell(cell[0], cell[1], a)
+            out.append(
+                not self.geo.in_grid(*c) or c in self.known_blocked or c in self.sensed_blocked
+            )
+        return out
+
+    def sense(self) -> SenseReport:
+        """Current cell, blocked neighbours and the patients detected there so far."""
+        if self.cell is None:
+            raise BridgeError("call prepare() before sense()")
+        self._kick()
+        with self._cond:
+            dets = list(self._dets_by_cell.get(self.cell, ()))
+            pos = self.position_ned
+        return SenseReport(self.cell, self._neighbours(self.cell), dets, pos)
+
+    def finish(self, action: str = "rtl") -> None:
+        """End the flight: ``rtl`` (Action.return_to_launch), ``land`` (Action.land) or
+        ``hold`` (Offboard.stop: PX4 HOLD)."""
+        act = action.strip().lower()
+        if act not in ("rtl", "land", "hold"):
+            raise BridgeError(f"finish action {action!r} must be rtl or land")
+        with self._ctl:
+            self._kick()
+            # MAVSDK would keep streaming the last setpoint through RTL or LAND: stop offboard
+            # first (PX4 HOLD, stream ends), then change mode
+            if self._offboard_on:
+                self._offboard_on = False
+                self._call("Offboard.stop", self.offboard.stop)
+            if act == "rtl":
+                self._call("Action.return_to_launch", self.action.return_to_launch)
+                want = PX4.modes["RTL"]
+            elif act == "land":
+                self._call("Action.land", self.action.land)
+                want = PX4.modes["LAND"]
+            else:
+                want = PX4.modes["HOLD"]
+                if self.custom_mode != want:
+                    self._call("Action.hold", self.action.hold)
+            self.wait_until(
+                lambda: self.custom_mode == want, 3.0, f"the heartbeat to show {act.upper()}"
+            )
+
+    # -- watchdog -----------------------------------------------------------------------------
+
+    def _watch(self) -> None:
+        period = 0.05
+        while not self._closed:
+            time.sleep(period)
+            wd = self.settings.watchdog_s
+            if wd is None or not self._offboard_on:
+                continue
+            if time.monotonic() - self._last_kick <= wd:
+                continue
+            # a planner call in progress is not a stall: never fight it for the lock
+            if not self._ctl.acquire(blocking=False):
+                continue
+            try:
+                if self._closed or not self._offboard_on:
+                    continue
+                if time.monotonic() - self._last_kick <= wd:
+                    continue
+                self._offboard_on = False
+                self._held_by_watchdog = True
+                self.watchdog_holds += 1
+                try:
+                    # HOLD where it is and end MAVSDK's stream of the stale setpoint
+                    self.offboard.stop()
+                except Exception:  # noqa: BLE001 - PX4's own offboard-loss failsafe remains
+                    pass
+            finally:
+                self._ctl.release()
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop the watchdog, MAVSDK and the link, and close the log."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._watchdog.is_alive() and threading.current_thread() is not self._watchdog:
+            self._watchdog.join(timeout=1.0)
+        self.mlink.on_message = None
+        self.mlink.close()
+        if self._owns_tlog and self.tlog is not None:
+            self.tlog.close()
+
+    def __enter__(self) -> MavsdkVehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def connect_mavsdk_vehicle(
+    url: str,
+    geo: GeoFrame,
+    safety: SafetyLimits | None = None,
+    flavour: str | None = None,
+    tlog: str | os.PathLike[str] | TlogWriter | None = None,
+    heartbeat_timeout_s: float = 10.0,
+    arm: bool = False,
+    signing_key: bytes | str | None = None,
+    *,
+    settings: BridgeSettings | None = None,
+    known_blocked: Iterable[tuple[int, int]] = (),
+    sysid: int | None = None,
+    allow_unsigned: bool = False,
+) -> MavsdkVehicle:
+    """:func:`bridge.vehicle.connect_vehicle` through MAVSDK (same arguments, URLs as the
+    pymavlink backend takes them). PX4 only. A ``signing_key`` is refused (MAVSDK cannot sign)
+    unless ``allow_unsigned`` - then the flight is unsigned and a warning says so."""
+    if flavour is not None and flavour.strip().lower() != "px4":
+        raise BridgeError(
+            f"the mavsdk backend flies PX4 only (Offboard); --autopilot {flavour} needs "
+            "--backend pymavlink"
+        )
+    signing = "off"
+    if signing_key is not None:
+        if not allow_unsigned:
+            raise BridgeError(NO_SIGNING_MESSAGE)
+        signing = "unsigned (mavsdk)"
+        sys.stderr.write(
+            "planner: warning: MAVSDK has no MAVLink signing; the signing key is ignored and "
+            "this link is UNSIGNED (allow_unsigned)\n"
+        )
+    try:
+        import mavsdk  # noqa: F401
+    except ImportError as e:
+        raise BridgeError("the mavsdk backend needs the mavsdk package (4.x)") from e
+    if isinstance(tlog, TlogWriter) or tlog is None:
+        writer, owns = tlog, False
+    else:
+        try:
+            writer, owns = TlogWriter(tlog), True
+        except OSError as e:
+            raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
+    mlink: MavsdkLink | None = None
+    try:
+        mlink = MavsdkLink(url, tlog=writer)
+        # our heartbeat wait (one-line errors, sysid choice); MAVSDK sees every packet of it
+        hb = mlink.link.wait_heartbeat(heartbeat_timeout_s, sysid)
+        if int(hb.autopilot) != PX4.autopilot_id:
+            raise BridgeError(
+                f"the vehicle on {url} is not PX4 (heartbeat autopilot {int(hb.autopilot)}): "
+                "the mavsdk backend flies PX4 only; use --backend pymavlink"
+            )
+        mlink.start()
+        system = _find_system(mlink, int(hb.get_srcSystem()), heartbeat_timeout_s)
+        return MavsdkVehicle(
+            mlink,
+            system,
+            geo,
+            safety or SafetyLimits(),
+            settings=settings,
+            arm=arm,
+            known_blocked=known_blocked,
+            tlog=writer,
+            owns_tlog=owns,
+            signing=signing,
+        )
+    except BaseException:
+        if mlink is not None:
+            mlink.close()
+        if owns and writer is not None:
+            writer.close()
+        raise
+
+
+def _find_system(mlink: MavsdkLink, sysid: int, timeout_s: float) -> Any:
+    """MAVSDK's System for ``sysid`` (only that vehicle's packets reach MAVSDK)."""
+    system = mlink.sdk.first_autopilot(max(timeout_s, 0.5))
+    deadline = time.monotonic() + timeout_s
+    while system is None or system.get_system_id() != sysid:
+        if time.monotonic() >= deadline:
+            raise BridgeError(
+                f"MAVSDK did not recognise the autopilot (system {sysid}) on {mlink.url} "
+                f"within {timeout_s:g} s"
+            )
+        time.sleep(0.02)
+        systems = [s for s in mlink.sdk.get_systems() if s.get_system_id() == sysid]
+        system = systems[0] if systems else None
+    return system
