@@ -137,6 +137,14 @@ def run(args: argparse.Namespace) -> int:
         quiet=args.quiet,
         heartbeat_timeout_s=args.heartbeat_timeout,
         backend=args.backend,
+        learner=args.learner,
+        resume=args.resume,
+        checkpoint_every_s=args.checkpoint_every,
     )
-    result = fly(mission, opts)
+    if mission is None:
+        from planner.flight.loop import resume
+
+        result = resume(opts)
+    else:
+        result = fly(mission, opts)
     return 0 if result.ok else 1

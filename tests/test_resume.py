@@ -1,0 +1,271 @@
+"""Crash recovery (issue 5, item 4): checkpoints and ``planner fly --resume``.
+
+The end-to-end test runs the mock in its own process and the planner in another, kills the
+planner with SIGKILL at a random step, resumes, and checks that no step is counted twice, that
+the finds are kept, that the result is consistent, and that the logs read across the restart
+(our tlog reader, mavlogdump.py, ``replay --verify``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.cli import main
+from planner.errors import UserError
+from planner.flight import checkpoint as ck
+from planner.flight.decision_log import read_decision_log
+from planner.flight.replay import load_flight, verify
+
+MISSION = """\
+name: resume
+area:
+  origin: {lat: 36.2025, lon: 36.1606, alt_m: 90}
+  cell_m: 10
+  width: 8
+  height: 6
+flight: {altitude_m: 15, speed_mps: 5}
+truth:
+  picture: |
+    ......P.
+    .##.###.
+    ...P....
+    .#.###.#
+    S.......
+    SS...#..
+  flavour: px4
+learner: {name: sarsa_lambda, seed: 3, epsilon: 0.2}
+search: {step_budget: 2500, expected_patients: 3}
+safety: {max_alt_m: 60}
+"""
+
+
+def _snapshot_tree() -> dict:
+    return {
+        "state": {
+            "q": np.arange(24, dtype=np.float64).reshape(6, 4) / 7.0,
+            "rng": np.array([1, 2**63, 3, 4], dtype=np.uint64),
+            "seg_s": list(range(100)),
+            "short": [1, 2, 3],
+            "best": [2.0, list(range(40)), [0, 1]],
+            "decision": {"q": [0.1, 0.2, 0.3, 0.4], "u": 0.25},
+            "done": False,
+            "none": None,
+        }
+    }
+
+
+def test_checkpoint_round_trip(tmp_path: Path) -> None:
+    p = tmp_path / ck.CHECKPOINT
+    ck.save(p, _snapshot_tree(), step=17)
+    hdr, snap = ck.load(p)
+    assert hdr["step"] == 17 and hdr["format"] == ck.FORMAT and hdr["version"] == ck.VERSION
+    st = snap["state"]
+    want = _snapshot_tree()["state"]
+    assert np.array_equal(st["q"], want["q"]) and st["q"].dtype == np.float64
+    assert np.array_equal(st["rng"], want["rng"]) and st["rng"].dtype == np.uint64
+    assert st["seg_s"] == want["seg_s"] and st["short"] == [1, 2, 3]
+    assert st["best"] == [2.0, list(range(40)), [0, 1]]
+    assert st["decision"] == want["decision"] and st["done"] is False and st["none"] is None
+    assert not (tmp_path / (ck.CHECKPOINT + ".tmp")).exists()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "header", "magic", "version", "empty"])
+def test_damaged_checkpoint_is_one_line_naming_the_file(tmp_path: Path, damage: str) -> None:
+    p = tmp_path / ck.CHECKPOINT
+    ck.save(p, _snapshot_tree(), step=3)
+    data = bytearray(p.read_bytes())
+    if damage == "truncate":
+        data = data[: len(data) - 9]
+    elif damage == "flip":
+        data[-5] ^= 0x40
+    elif damage == "header":
+        i = data.index(b"\n") + 3
+        data[i] = ord("#")
+    elif damage == "magic":
+        data[:4] = b"XXXX"
+    elif damage == "version":
+        data[5:6] = b"9"
+    else:
+        data = bytearray()
+    p.write_bytes(bytes(data))
+    with pytest.raises(UserError) as ei:
+        ck.load(p)
+    msg = str(ei.value)
+    assert str(p) in msg and "\n" not in msg
+
+
+def test_flight_state_round_trips_through_a_checkpoint(tmp_path: Path) -> None:
+    """A FlightState (explorer learner: the biggest state) -> file -> a fresh state continues
+    bit for bit."""
+    from test_flight_state import PICTURE, FakeVehicle
+
+    from planner.flight.state import FlightConfig, FlightState, Outcome, make_flight_learner
+    from sim.textmap import parse_map
+
+    gm = parse_map(PICTURE, "t")
+    cfg = FlightConfig(
+        width=gm.width,
+        height=gm.height,
+        expected_patients=len(gm.patients),
+        learner="explorer",
+        learner_seed=2,
+        step_budget=400,
+        strategy="breadth_first",
+        leg_steps=30,
+    )
+
+    def step(st: FlightState, v: FakeVehicle) -> bool:
+        mv = st.next_move()
+        if mv is None:
+            return False
+        out = (
+            st.bump_outcome() if st.must_bump(mv) else Outcome.from_vehicle(v.goto_cell(*mv.target))
+        )
+        st.apply(mv, out)
+        return True
+
+    v1, v2 = FakeVehicle(gm), FakeVehicle(gm)
+    a = FlightState(cfg, make_flight_learner(cfg))
+    a.begin(a.state_of(*v1.sense().cell), v1.sense().neighbours_blocked)
+    for _ in range(57):
+        step(a, v1)
+    ck.save(tmp_path / "c.qpck", {"state": a.snapshot()}, a.step)
+    _h, snap = ck.load(tmp_path / "c.qpck")
+    b = FlightState(cfg, make_flight_learner(cfg))
+    b.restore(snap["state"])
+    v2.s = v1.s
+    while step(a, v1):
+        pass
+    while step(b, v2):
+        pass
+    assert a.summary() == b.summary()
+    assert np.array_equal(a.learner.q, b.learner.q)
+
+
+# ----------------------------------------------------------------------------------------------
+# kill -9 and resume, end to end
+
+
+def _planner(*args: str) -> list[str]:
+    return [sys.executable, "-m", "planner", "fly", "--quiet", *args]
+
+
+def _steps(path: Path) -> list[dict]:
+    return [r for r in read_decision_log(path) if r["type"] == "step"]
+
+
+def _count_lines(path: Path) -> int:
+    try:
+        with open(path, "rb") as f:
+            return f.read().count(b"\n")
+    except FileNotFoundError:
+        return 0
+
+
+@pytest.mark.parametrize("seed", [11])
+def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
+    from bridge.tlog import read_tlog
+    from planner.flight.connect import start_mock
+    from planner.mission import load_mission
+
+    mfile = tmp_path / "m.yaml"
+    mfile.write_text(MISSION)
+    mission = load_mission(mfile)
+    mock, url = start_mock(mission, in_process=True)  # outlives the planner it serves
+    logs = tmp_path / "flight"
+    kill_at = random.Random(seed).randrange(150, 1200)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    try:
+        proc = subprocess.Popen(
+            _planner("--mission", str(mfile), "--connect", url, "--arm", "--log-dir", str(logs)),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+        )
+        deadline = time.monotonic() + 120
+        while _count_lines(logs / "decisions.jsonl") < kill_at + 1:  # + the header line
+            assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
+            assert time.monotonic() < deadline, "the flight did not get going"
+            time.sleep(0.002)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        before = _steps(logs / "decisions.jsonl")
+        k = len(before)
+        assert kill_at <= k < 2500
+        found_before = {p: r["step"] for r in before for p in r["found"]}
+
+        # a damaged checkpoint is one clear line naming the file (on a copy of the logs)
+        bad = tmp_path / "bad"
+        shutil.copytree(logs, bad)
+        c = bad / ck.CHECKPOINT
+        c.write_bytes(c.read_bytes()[:-7])
+        rc = main(["fly", "--quiet", "--resume", str(bad)])
+        assert rc == 2
+
+        res = subprocess.run(
+            _planner("--resume", str(logs), "--arm"),
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=180,
+        )
+        assert res.returncode == 0, res.stderr[-3000:]
+    finally:
+        mock.stop()
+
+    recs = list(read_decision_log(logs / "decisions.jsonl"))
+    steps = [r for r in recs if r["type"] == "step"]
+    # no step counted twice, none missing: 1..N exactly once
+    assert [r["step"] for r in steps] == list(range(1, len(steps) + 1))
+    resumes = [r for r in recs if r["type"] == "resume"]
+    assert len(resumes) == 1
+    # nothing logged before the kill was lost: the resume starts right after it
+    assert resumes[0]["after_step"] in (k, k + 1)  # k + 1: the step in flight settled at once
+    assert steps[:k] == before
+    s = json.loads((logs / "summary.json").read_text())
+    assert s["steps"] == len(steps) and s["end_reason"] in ("budget", "all_found")
+    assert s["link"]["resumes"] == 1
+    final_found = {int(p): v for p, v in s["found"].items()}
+    for p, st in found_before.items():
+        assert final_found[p] == st  # finds kept, with the step they were made at
+    assert sum(len(r["found"]) for r in steps) == s["patients_found"]
+
+    # the tlog reads straight across the restart (ours and mavlogdump.py)
+    reader = read_tlog(logs / "flight.tlog")
+    n = sum(1 for _ in reader)
+    assert reader.error is None and n > 100
+    dump = subprocess.run(
+        [
+            sys.executable,
+            str(Path(sys.executable).parent / "mavlogdump.py"),
+            "--types",
+            "HEARTBEAT",
+            str(logs / "flight.tlog"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert dump.returncode == 0 and dump.stdout.count("HEARTBEAT") > 2
+    # and the whole flight re-runs to the same decisions, across the resume
+    v = verify(load_flight(logs))
+    assert v.identical, v.message()
+
+
+def test_resume_refusals(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["fly", "--resume", str(tmp_path)]) == 2
+    assert "decisions.jsonl" in capsys.readouterr().err
+    assert main(["fly", "--resume", str(tmp_path), "--seed", "3"]) == 2
+    assert "--seed" in capsys.readouterr().err
+    assert main(["fly"]) == 2
+    assert "--mission" in capsys.readouterr().err
