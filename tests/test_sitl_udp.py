@@ -176,10 +176,15 @@ def test_setpoint_round_trips_are_fast(world):
     port = mk.start_in_thread()  # same process: client and mock share one GIL
     try:
         rate, _ = round_trips(port, 1500)
+        # A periodic GLOBAL_POSITION_INT can end a wait early, so the last setpoints may still
+        # be queued: give the mock a moment before counting. Speed itself is checked by the
+        # benchmark below, not here (no timed unit tests).
+        deadline = time.monotonic() + 5.0
+        while mk.counters.moves < 1500 and time.monotonic() < deadline:
+            time.sleep(0.01)
     finally:
         mk.stop()
     print(f"in-thread mock: {rate:.0f} setpoint round trips/s")
-    assert rate > 1000  # loose for a loaded CI box; the benchmark below checks 2000
     assert mk.counters.moves == 1500
 
 
