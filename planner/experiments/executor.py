@@ -69,13 +69,22 @@ class LocalPoolExecutor:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-EXECUTORS = ("local",)
+EXECUTORS = ("local", "ray")
 
 
-def make_executor(name: str = "local", jobs: int = 1) -> Executor:
-    """The executor called ``name`` with ``jobs`` workers (1 runs in this process)."""
-    if jobs < 1:
+def make_executor(
+    name: str = "local", jobs: int | None = 1, address: str | None = None
+) -> Executor:
+    """The executor called ``name`` with ``jobs`` workers (1 runs in this process; None: the
+    executor's default, 1 locally, all CPUs on Ray). ``address``: a Ray cluster (ray only)."""
+    if jobs is not None and jobs < 1:
         raise user_error("--jobs", str(jobs), "must be >= 1")
+    if name == "ray":
+        from planner.experiments.ray_executor import RayExecutor  # lazy: Ray is an optional extra
+
+        return RayExecutor(jobs, address)
     if name != "local":
         raise user_error("--executor", name, f"unknown executor; available: {', '.join(EXECUTORS)}")
-    return SerialExecutor() if jobs == 1 else LocalPoolExecutor(jobs)
+    if address is not None:
+        raise user_error("--address", address, "only with --executor ray")
+    return SerialExecutor() if jobs in (None, 1) else LocalPoolExecutor(jobs)
