@@ -39,8 +39,26 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help="output folder (default runs/<study>; with 'all': runs/, one sub-folder per study)",
     )
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--executor", default="local", help="where runs execute (default local)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="worker processes (default 1; with --executor ray: the machine's CPUs, or on a "
+        "cluster at most this many runs at once)",
+    )
+    p.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="where runs execute: local processes (default) or Ray (docs/CLUSTER.md; "
+        'pip install "quake-planner[cluster]")',
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="with --executor ray: the Ray cluster's head, HOST:6379 or auto (default: start a "
+        "local Ray)",
+    )
     p.add_argument(
         "--quick",
         action="store_true",
@@ -94,7 +112,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         base = args.out
         outs = [base / n for n in names] if args.name == "all" else [base]
-    executor = make_executor(args.executor, args.jobs)
+    executor = make_executor(args.executor, args.jobs, address=args.address)
+    args.jobs = getattr(executor, "jobs", args.jobs or 1)  # what ran, for timing.json / index
     timing: dict[str, dict[str, float | int]] = {}
     t_all = time.perf_counter()
     try:
