@@ -1,0 +1,271 @@
+"""Soak: a long flight of the real flight loop against the mock over a faulty link (issue 5).
+
+    .venv/bin/python benchmarks/soak.py [--steps 10000] [--flavour px4|ardupilot]
+        [--loss 0.2] [--latency 50] [--jitter 30] [--duplicate 0.05] [--reorder 0]
+        [--drops 3] [--drop-len 5] [--seed 1] [--mission FILE] [--json]
+
+Not a unit test (minutes, not seconds). The mock runs in a thread of this process with
+``sim.sitl.faults`` on both directions; ``--drops`` link drops of ``--drop-len`` seconds are
+started at evenly spaced steps (so they fall inside the flight whatever its speed). The loop is
+``planner.flight.loop.run_steps`` (learner, gates, bridge, decision log, .tlog), as
+``planner fly`` runs it. It reports:
+
+- ``completed``: the whole step budget flown without an exception (else the error and step);
+- ``steps_counted_twice``: decision-log step numbers that repeat (0 expected), and gaps;
+- ``wrong_cells``: steps after which the planner's cell (the outcome it applied) differs from
+  the mock's actual cell at that moment (0 expected);
+- ``finds``: patients the mock's detector reported at an arrival vs those the planner kept;
+- ``retries`` (bridge resends), ``failsafes`` (mock: PX4 offboard-loss holds, battery) and the
+  bridge's link/watchdog counters; the fault counters of the link.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+import traceback
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bridge.errors import LinkLost  # noqa: E402
+from planner.flight.connect import connect  # noqa: E402
+from planner.flight.decision_log import DecisionLog  # noqa: E402
+from planner.flight.loop import FlyOptions, flight_config, run_steps, vehicle_senses  # noqa: E402
+from planner.flight.state import FlightState, make_flight_learner  # noqa: E402
+from planner.mission import load_mission  # noqa: E402
+from sim.sitl import MockAutopilot  # noqa: E402
+from sim.sitl.faults import FaultSettings  # noqa: E402
+
+
+class Tap:
+    """Between the flight loop and the vehicle: starts the drops, checks each step's cell against
+    the mock's truth, times the steps."""
+
+    def __init__(
+        self,
+        vehicle: Any,
+        mock: MockAutopilot,
+        state: FlightState,
+        drop_steps: list[int],
+        drop_len: float,
+    ) -> None:
+        self.v = vehicle
+        self.state = state
+        self.mock = mock
+        self.drop_steps = sorted(drop_steps)
+        self.drop_len = drop_len
+        self.calls = 0
+        self.wrong: list[dict[str, Any]] = []
+        self.drops_started: list[tuple[int, float]] = []
+        self.slowest_s = 0.0
+        self.t_drop_steps: list[float] = []
+
+    def goto_cell(self, x: int, y: int) -> Any:
+        self.calls += 1
+        step = self.state.step + 1  # the step this setpoint is for
+        if self.drop_steps and step >= self.drop_steps[0]:
+            self.drop_steps.pop(0)
+            now = self.mock.autopilot.clock()
+            self.mock.link.drop_for(self.drop_len, now)  # type: ignore[union-attr]
+            self.drops_started.append((step, now))
+        t0 = time.monotonic()
+        out = self.v.goto_cell(x, y)
+        dt = time.monotonic() - t0
+        self.slowest_s = max(self.slowest_s, dt)
+        ap = self.mock.autopilot
+        truth = ap.cell()
+        if (int(out.cell[0]), int(out.cell[1])) != truth:
+            self.wrong.append(
+                {"step": step, "believed": list(out.cell), "truth": list(truth),
+                 "target": [x, y], "reason": getattr(out, "reason", "")}
+            )  # fmt: skip
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.v, name)
+
+
+def soak(a: argparse.Namespace) -> dict[str, Any]:
+    m = load_mission(a.mission)
+    m = m.replace(
+        search=type(m.search)(
+            protocol="mission",
+            step_budget=a.steps,
+            strategy="depth_first",
+            leg_steps=a.steps,
+            expected_patients=10**6,  # never ends early: the whole budget is flown
+        )
+    )
+    opts = FlyOptions(no_kb=True, seed=a.seed, mock_mode="instant", flavour=a.flavour)
+    cfg = flight_config(m, opts)
+    state = FlightState(cfg, make_flight_learner(cfg))
+    fs = FaultSettings(
+        loss=a.loss,
+        latency_ms=a.latency,
+        jitter_ms=a.jitter,
+        duplicate=a.duplicate,
+        reorder=a.reorder,
+        seed=a.seed,
+    )
+    t = m.truth
+    assert t is not None
+    mock = MockAutopilot(
+        m.truth_map(),
+        m.geo_frame(),
+        flavour=a.flavour,
+        instant=True,
+        speed_mps=m.flight.speed_mps,
+        seed=t.seed,
+        sysid=m.flight.system_id,
+        faults=fs,
+    )
+    # the mock's detector reports (what the planner could have found)
+    ap = mock.autopilot
+    reached: dict[int, int] = {}
+    orig_arrival = ap._arrival
+
+    def arrival(now: float, detector: bool = True) -> None:
+        p = int(ap.patient_of[ap.s])
+        if p >= 0 and detector:
+            reached.setdefault(p, ap.counters.arrivals)
+        orig_arrival(now, detector)
+
+    ap._arrival = arrival  # type: ignore[method-assign]
+    mock.start_in_thread("127.0.0.1:0")
+    result: dict[str, Any] = {
+        "steps_budget": a.steps,
+        "flavour": a.flavour,
+        "faults": fs.to_dict(),
+        "drops": a.drops,
+        "drop_len_s": a.drop_len,
+        "mission": m.name,
+    }
+    error = None
+    ride: list[dict[str, Any]] = []
+    t_start = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
+        v = None
+        tap = None
+        try:
+            v = connect(m, mock.url, tlog=Path(tmp) / "soak.tlog", mock=True, opts=opts,
+                        instant_mock=True)  # fmt: skip
+            v.prepare(m.flight.altitude_m)
+            (x, y), nb = vehicle_senses(v)
+            state.begin(state.state_of(x, y), nb)
+            n = a.steps
+            drop_steps = [round(n * (i + 1) / (a.drops + 1)) for i in range(a.drops)]
+            tap = Tap(v, mock, state, drop_steps, a.drop_len)
+            log = DecisionLog(Path(tmp) / "decisions.jsonl")
+            log.header(cfg.to_dict(), [x, y], mission=m.name, vehicle="mock")
+            try:
+                while True:
+                    try:
+                        run_steps(state, tap, log)
+                        break
+                    except LinkLost as exc:
+                        if not a.ride_through:
+                            raise
+                        # stand-in for the flight loop's link-loss handling (issue 5): the step
+                        # in flight was not applied; wait for heartbeats, then fly it again
+                        ride.append({"step": state.step + 1, "error": str(exc)})
+                        end = time.monotonic() + 30.0
+                        while v.last_heartbeat_age_s > 1.5:
+                            if time.monotonic() > end:
+                                raise
+                            time.sleep(0.05)
+            finally:
+                log.close()
+        except Exception as exc:  # noqa: BLE001 - the soak reports whatever ended the flight
+            error = f"{type(exc).__name__}: {exc}"
+            result["traceback_tail"] = traceback.format_exc().strip().splitlines()[-3:]
+        finally:
+            wall = time.monotonic() - t_start
+            counters = dict(v.counters) if v is not None else {}
+            if v is not None:
+                try:
+                    v.finish("land")
+                except Exception as exc:  # noqa: BLE001
+                    result["finish_error"] = f"{type(exc).__name__}: {exc}"
+                v.close()
+            mock.stop()
+        steps = []
+        dlog = Path(tmp) / "decisions.jsonl"
+        if dlog.exists():
+            for line in dlog.read_text().splitlines():
+                try:
+                    r = json.loads(line)
+                except ValueError:
+                    continue
+                if r.get("type") == "step":
+                    steps.append(r)
+    nums = [r["step"] for r in steps]
+    twice = sum(c - 1 for c in Counter(nums).values() if c > 1)
+    gaps = sum(1 for p, q in zip(nums, nums[1:], strict=False) if q != p + 1)
+    c = mock.counters
+    kept = sorted(p for p in reached if p in state.found)
+    result.update(
+        completed=error is None and state.step >= a.steps,
+        error=error,
+        steps_flown=state.step,
+        setpoint_steps=tap.calls if tap else 0,
+        steps_counted_twice=twice,
+        step_gaps=gaps,
+        wrong_cells=len(tap.wrong) if tap else None,
+        wrong_cell_examples=(tap.wrong[:5] if tap else []),
+        finds_reported_by_mock=sorted(reached),
+        finds_kept=kept,
+        finds_lost=sorted(p for p in reached if p not in state.found),
+        retries=counters.get("retries"),
+        bridge_counters={k: v2 for k, v2 in counters.items() if k != "gate_refusals"},
+        mock_failsafes=c.failsafes,
+        mock_battery_failsafes=c.battery_failsafes,
+        mock_final_mode=mock.autopilot.mode,
+        ride_through_link_losses=ride if a.ride_through else None,
+        drops_started_at_steps=[s for s, _ in tap.drops_started] if tap else [],
+        slowest_step_s=round(tap.slowest_s, 3) if tap else None,
+        wall_s=round(wall, 1),
+        steps_per_s=round(state.step / wall, 2) if wall > 0 else None,
+        link={k: v2 for k, v2 in c.as_dict().items() if k.startswith("fault_")},
+    )
+    return result
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=10_000)
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="ardupilot")
+    p.add_argument("--loss", type=float, default=0.2)
+    p.add_argument("--latency", type=float, default=50.0)
+    p.add_argument("--jitter", type=float, default=30.0)
+    p.add_argument("--duplicate", type=float, default=0.05)
+    p.add_argument("--reorder", type=float, default=0.0)
+    p.add_argument("--drops", type=int, default=3)
+    p.add_argument("--drop-len", type=float, default=5.0)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--mission", default=str(ROOT / "missions" / "quake_a.yaml"))
+    p.add_argument(
+        "--ride-through",
+        action="store_true",
+        help="on LinkLost wait for heartbeats and fly the step again (the soak standing in for "
+        "the flight loop's link-loss handling)",
+    )
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args()
+    r = soak(a)
+    if a.json:
+        print(json.dumps(r))
+    else:
+        for k, v in r.items():
+            print(f"{k}: {v}")
+    return 0 if r["completed"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
