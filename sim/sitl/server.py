@@ -13,7 +13,11 @@ destination (in order, at most ``max_datagram`` bytes each) and handed to ``Link
 injection (loss, latency, duplication, reordering, link drops) replaces the link with one that
 filters, delays or repeats datagrams (``MockAutopilot(..., link_factory=MyLink)``);
 ``Link.poll`` runs every loop turn and ``Link.next_deadline`` wakes the loop for delayed ones.
-``rx_filter(data, addr, now) -> data | None`` does the same on the receive side.
+``rx_filter(data, addr, now) -> data | None`` does the same on the receive side, and
+``Link.due_rx(now)`` hands back received datagrams it held (latency). ``faults=FaultSettings``
+installs :class:`sim.sitl.faults.FaultLink`, which does all of it in both directions.
+With signing on (:mod:`sim.sitl.signing`), a sender becomes a peer only once a frame of its
+passes the signature check.
 """
 
 from __future__ import annotations
