@@ -19,6 +19,7 @@ the pymavlink backend uses, so ``.tlog`` direction (source 255 = out) and replay
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +29,38 @@ from bridge.errors import BridgeError
 from bridge.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
 
 _V1, _V2 = 0xFE, 0xFD
+log = logging.getLogger("mavsdk")
+_LOG_ROUTED = False
+
+
+def route_mavsdk_log() -> None:
+    """MAVSDK prints its own log (debug lines included) on stderr: send it to Python's
+    ``logging`` (logger ``mavsdk``) instead, so a user sees only its warnings and errors."""
+    global _LOG_ROUTED
+    if _LOG_ROUTED:
+        return
+    from mavsdk import LogLevel, log_subscribe
+
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
+
+    def handler(level: Any, message: str, _file: str | None, _line: int) -> bool:
+        lv = levels.get(level, logging.WARNING)
+        if "No raw connection available" in message:
+            lv = logging.DEBUG  # we subscribe before connecting on purpose (first packet)
+        elif "Sending message failed" in message:
+            # seen now and then around connect/close on the raw connection; a lost packet
+            # that MAVSDK resends (commands) or repeats (stream, heartbeat): not the user's
+            lv = logging.INFO
+        log.log(lv, "MAVSDK: %s", message)
+        return True  # no default printing
+
+    log_subscribe(handler)
+    _LOG_ROUTED = True
 
 
 def split_packets(data: bytes) -> list[tuple[int, bytes]]:
@@ -68,6 +101,7 @@ class MavsdkLink:
     ) -> None:
         from mavsdk import Configuration, Mavsdk
 
+        route_mavsdk_log()
         self.url = url
         self.tlog = tlog
         self.link = Link(url, tlog=tlog, source_system=system_id, source_component=component_id)

@@ -123,6 +123,7 @@ class MavsdkVehicle:
         self.position_ned: tuple[float, float, float] | None = None  # mission frame
         self._pos_count = 0
         self._pos_time = 0.0
+        self._pos_wire = 0.0
         # grid state
         self.altitude_m: float | None = None
         self.cell: tuple[int, int] | None = None
@@ -307,6 +308,10 @@ class MavsdkVehicle:
             self.position_ned = (x + dn, y + de, z)
             self._pos_count += 1
             self._pos_time = time.monotonic()
+            # MAVSDK's callbacks lag the wire: date the report by the tap's latest position
+            # (never older than this one), so a late callback of a position sent before a
+            # setpoint does not count as an answer to it
+            self._pos_wire = self._tap_pos_time
             self._cond.notify_all()
 
     # -- waiting ------------------------------------------------------------------------------
@@ -512,7 +517,6 @@ class MavsdkVehicle:
         retries = 0
         with self._cond:
             blocked_before = self._blocked_events
-            pos_before = self._pos_count
         t_send = time.monotonic()
 
         def arrived_or_refused() -> bool:
@@ -520,7 +524,7 @@ class MavsdkVehicle:
                 return True
             p = self.position_ned
             return (
-                self._pos_count != pos_before
+                self._pos_wire >= t_send
                 and p is not None
                 and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
             )
@@ -537,7 +541,7 @@ class MavsdkVehicle:
         with self._cond:
             refused = self._blocked_events != blocked_before
             p = self.position_ned
-            moved_pos = self._pos_count != pos_before
+            moved_pos = self._pos_wire >= t_send
         arrived = (
             not refused
             and moved_pos

@@ -1,0 +1,320 @@
+"""One suite, both bridge backends (issue 6): every test runs for ``pymavlink`` and ``mavsdk``
+against the built-in mock (PX4 flavour, instant, UDP loopback). What the planner relies on must
+hold whichever backend flies: the flight and its finds, logs in both directions, replay
+--verify, the safety gates (no traffic for a refused cell), senses, link loss, a stalled planner.
+A few tests at the end are about what only the MAVSDK backend has to make up for (signing,
+resuming offboard after its watchdog hold, PX4 only)."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("mavsdk")
+
+from bridge.errors import BridgeError, LinkLost  # noqa: E402
+from bridge.geo import GeoFrame  # noqa: E402
+from bridge.safety import SafetyLimits  # noqa: E402
+from bridge.tlog import read_tlog  # noqa: E402
+from bridge.vehicle import BridgeSettings, connect_vehicle  # noqa: E402
+from planner.cli import main  # noqa: E402
+from planner.flight.decision_log import read_decision_log  # noqa: E402
+from sim.textmap import parse_map  # noqa: E402
+
+BACKENDS = ["pymavlink", "mavsdk"]
+
+MISSION = """\
+name: backends
+area:
+  origin: {{lat: 36.2025, lon: 36.1606, alt_m: 90}}
+  cell_m: 10
+  width: 8
+  height: 6
+flight: {{altitude_m: 15, speed_mps: 5, backend: {backend}}}
+truth:
+  picture: |
+    ......P.
+    .##.###.
+    ...P....
+    .#.###.#
+    S.......
+    SS...#..
+  flavour: px4
+learner: {{seed: 3, epsilon: 0.2}}
+search: {{step_budget: 1200, strategy: depth_first, leg_steps: 60}}
+safety: {{max_alt_m: 60}}
+"""
+
+# the same picture for direct bridge tests: start (0, 0), obstacle (1, 2) north of (1, 1)
+PICTURE = "......P.\n.##.###.\n...P....\n.#.###.#\nS.......\nSS...#..\n"
+
+
+def _connect(backend: str) -> Any:
+    if backend == "mavsdk":
+        from bridge.mavsdk_backend import connect_mavsdk_vehicle
+
+        return connect_mavsdk_vehicle
+    return connect_vehicle
+
+
+@pytest.fixture
+def mock() -> Any:
+    from sim.sitl import MockAutopilot
+
+    gm = parse_map(PICTURE)
+    geo = GeoFrame(36.2025, 36.1606, 90.0, 10.0, gm.width, gm.height)
+    m = MockAutopilot(gm, geo, flavour="px4", instant=True, seed=0, sysid=1)
+    m.start_in_thread("127.0.0.1:0")
+    m.geo = geo  # type: ignore[attr-defined]
+    yield m
+    m.stop()
+
+
+def _vehicle(backend: str, mock: Any, tmp: Path, **kw: Any) -> Any:
+    settings = kw.pop("settings", BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5))
+    return _connect(backend)(
+        mock.url,
+        mock.geo,
+        kw.pop("safety", SafetyLimits(max_alt_m=60.0)),
+        tlog=tmp / "v.tlog",
+        heartbeat_timeout_s=5.0,
+        arm=True,
+        settings=settings,
+        **kw,
+    )
+
+
+def _out_setpoints(v: Any) -> int:
+    return int(v.counters["setpoints"]) + int(v.counters["stream_setpoints"])
+
+
+# ----------------------------------------------------------------------------------------------
+# whole flights through the CLI
+
+
+def _fly(tmp: Path, backend: str, capsys: pytest.CaptureFixture[str], via: str) -> Path:
+    # via "mission": flight.backend in the file; via "cli": --backend overrides the file
+    m = tmp / f"m_{backend}.yaml"
+    file_backend = backend if via == "mission" else "pymavlink"
+    m.write_text(MISSION.format(backend=file_backend))
+    logs = tmp / f"log_{backend}"
+    args = ["fly", "--quiet", "--no-kb", "--mission", str(m), "--log-dir", str(logs)]
+    if via == "cli":
+        args += ["--backend", backend]
+    rc = main(args)
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    return logs
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_flight_logs_and_replay(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], backend: str
+) -> None:
+    logs = _fly(tmp_path, backend, capsys, via="cli")
+    s = json.loads((logs / "summary.json").read_text())
+    assert s["patients_found"] >= 1 and s["end_reason"] in ("all_found", "budget")
+    steps = [r for r in read_decision_log(logs / "decisions.jsonl") if r["type"] == "step"]
+    assert len(steps) == s["steps"]
+    settings = json.loads((logs / "settings.json").read_text())
+    assert settings["options"]["backend"] == backend
+    # the tlog holds both directions, including what MAVSDK itself sent
+    reader = read_tlog(logs / "flight.tlog")
+    seen = Counter((r.direction, r.msg.get_type()) for r in reader)
+    assert reader.error is None
+    assert seen[("out", "SET_POSITION_TARGET_LOCAL_NED")] >= s["setpoints"]
+    assert seen[("out", "COMMAND_LONG")] >= 2 and seen[("out", "HEARTBEAT")] >= 1
+    assert seen[("in", "NAMED_VALUE_INT")] >= 1 and seen[("in", "DISTANCE_SENSOR")] > 0
+    # replay --verify rebuilds the same decisions from the directory alone
+    rc = main(["replay", str(logs), "--verify"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "identical" in out
+
+
+def test_both_backends_fly_the_same_flight(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    runs = {}
+    for backend in BACKENDS:
+        logs = _fly(tmp_path, backend, capsys, via="mission")
+        steps = [r for r in read_decision_log(logs / "decisions.jsonl") if r["type"] == "step"]
+        runs[backend] = [
+            (r["cell"], r["action"], r["found"])
+            + tuple(sorted((k, str(v)) for k, v in r["outcome"].items() if k != "elapsed_s"))
+            for r in steps
+        ]
+        settings = json.loads((logs / "settings.json").read_text())
+        assert settings["mission"]["flight"]["backend"] == backend
+    # the instant mock and a seeded learner: the backend changes nothing the learner sees
+    assert runs["pymavlink"] == runs["mavsdk"]
+
+
+# ----------------------------------------------------------------------------------------------
+# the bridge contract, one vehicle at a time
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_gates_refuse_without_traffic(tmp_path: Path, mock: Any, backend: str) -> None:
+    v = _vehicle(backend, mock, tmp_path, known_blocked=[(1, 0)])
+    try:
+        v.prepare(15.0)
+        assert v.cell == (0, 0)
+        before = v.counters["setpoints"]
+        for target, reason in (
+            ((-1, 0), "off_grid"),
+            ((0, -1), "off_grid"),
+            ((1, 0), "known_blocked"),
+            ((0, 1), ""),  # allowed: a move
+        ):
+            out = v.goto_cell(*target)
+            assert out.reason == reason, (target, out)
+            if reason:
+                assert out.blocked and not out.moved and not out.sent
+        assert v.counters["setpoints"] == before + 1  # only the allowed move sent anything
+        assert v.counters["gate_refusals"] == {"off_grid": 2, "known_blocked": 1}
+        # the mock's obstacle north of (1, 1) is sensed at the arrival, then gated
+        out = v.goto_cell(1, 1)
+        assert out.moved and out.neighbours_blocked[0] and (1, 2) in v.sensed_blocked
+        out = v.goto_cell(1, 2)
+        assert out.reason == "sensed_blocked" and not out.sent
+        # above the ceiling: never sent either
+        v.safety = SafetyLimits(max_alt_m=10.0)
+        out = v.goto_cell(0, 1)
+        assert out.reason == "above_max_alt" and not out.sent
+        assert v.counters["setpoints"] == before + 2
+    finally:
+        v.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_detection_reaches_the_planner(tmp_path: Path, mock: Any, backend: str) -> None:
+    v = _vehicle(backend, mock, tmp_path)
+    try:
+        v.prepare(15.0)
+        path = [(0, 1), (1, 1), (2, 1), (2, 2), (2, 3), (3, 3)]  # to the patient at (3, 3)
+        for c in path:
+            out = v.goto_cell(*c)
+            assert out.moved and out.cell == c, out
+        assert out.detections and v.found == {out.detections[0]: (3, 3)}
+        assert v.sense().cell == (3, 3) and v.sense().detections == out.detections
+        assert v.counters["detection_msgs"] >= 1
+    finally:
+        v.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_link_loss(tmp_path: Path, mock: Any, backend: str) -> None:
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.2, max_retries=0)
+    v = _vehicle(backend, mock, tmp_path, settings=s, safety=SafetyLimits(link_timeout_s=1.0))
+    try:
+        v.prepare(15.0)
+        assert v.link_ok() and v.last_heartbeat_age_s < 1.5
+        mock.stop()
+        time.sleep(0.3)  # what was already on its way has arrived: the link is silent now
+        with pytest.raises(LinkLost):
+            v.goto_cell(1, 1)
+        time.sleep(1.1)
+        assert not v.link_ok() and v.last_heartbeat_age_s >= 1.0
+    finally:
+        v.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_stalled_planner_ends_in_hold(tmp_path: Path, mock: Any, backend: str) -> None:
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3)
+    v = _vehicle(backend, mock, tmp_path, settings=s)
+    try:
+        v.prepare(15.0)
+        v.goto_cell(1, 1)
+        assert mock.autopilot.mode == "OFFBOARD"
+        time.sleep(1.2)  # the planner is silent: no setpoint may keep the vehicle in offboard
+        assert v.counters["planner_stalls"] == 1
+        assert mock.autopilot.mode == "HOLD"
+        n = _out_setpoints(v)
+        time.sleep(0.3)
+        assert _out_setpoints(v) == n  # and nothing is streamed for the stalled planner
+    finally:
+        v.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# what only the MAVSDK backend has to make up for
+
+
+def test_mavsdk_resumes_offboard_after_a_stall(tmp_path: Path, mock: Any) -> None:
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3)
+    v = _vehicle("mavsdk", mock, tmp_path, settings=s)
+    try:
+        v.prepare(15.0)
+        time.sleep(0.8)
+        assert mock.autopilot.mode == "HOLD" and v.counters["watchdog_pauses"] == 1
+        out = v.goto_cell(1, 1)  # the planner is back: offboard again, from the HOLD we left
+        assert out.moved and out.cell == (1, 1)
+        assert mock.autopilot.mode == "OFFBOARD" and v.counters["offboard_resumes"] == 1
+    finally:
+        v.close()
+
+
+def test_mavsdk_does_not_take_control_back(tmp_path: Path, mock: Any) -> None:
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3)
+    v = _vehicle("mavsdk", mock, tmp_path, settings=s)
+    try:
+        v.prepare(15.0)
+        time.sleep(0.8)
+        v.action.return_to_launch()  # someone else commands RTL during the stall
+        v.wait_until(lambda: v.mode == "RTL", 3.0, "RTL")
+        with pytest.raises(BridgeError, match="someone else has control"):
+            v.goto_cell(1, 1)
+    finally:
+        v.close()
+
+
+def test_mavsdk_refuses_to_fly_unsigned(
+    tmp_path: Path, mock: Any, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from bridge.mavsdk_backend import connect_mavsdk_vehicle
+
+    with pytest.raises(BridgeError, match="cannot sign"):
+        connect_mavsdk_vehicle(mock.url, mock.geo, signing_key="secret", heartbeat_timeout_s=2)
+    v = connect_mavsdk_vehicle(
+        mock.url, mock.geo, signing_key="secret", allow_unsigned=True, heartbeat_timeout_s=2
+    )
+    try:
+        assert v.signing == "unsigned (mavsdk)"
+        assert "UNSIGNED" in capsys.readouterr().err
+    finally:
+        v.close()
+
+
+def test_mavsdk_is_px4_only(tmp_path: Path) -> None:
+    from bridge.mavsdk_backend import connect_mavsdk_vehicle
+    from sim.sitl import MockAutopilot
+
+    gm = parse_map(PICTURE)
+    geo = GeoFrame(36.2025, 36.1606, 90.0, 10.0, gm.width, gm.height)
+    with pytest.raises(BridgeError, match="PX4 only"):
+        connect_mavsdk_vehicle("udpout:127.0.0.1:9", geo, flavour="ardupilot")
+    m = MockAutopilot(gm, geo, flavour="ardupilot", instant=True, seed=0, sysid=1)
+    m.start_in_thread("127.0.0.1:0")
+    try:
+        with pytest.raises(BridgeError, match="PX4 only"):
+            connect_mavsdk_vehicle(m.url, geo, heartbeat_timeout_s=2)
+    finally:
+        m.stop()
+
+
+def test_split_packets() -> None:
+    from bridge.mavlink import Link, mavlink  # noqa: F401
+    from bridge.mavsdk_backend import split_packets
+
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    a = mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav)
+    b = mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
+    got = split_packets(bytes(a + b) + b"\x01\x02")
+    assert [m for m, _ in got] == [0, 76, -1]
+    assert got[0][1] == bytes(a) and got[1][1] == bytes(b)
