@@ -60,10 +60,35 @@ _AUTOPILOT_ONLY = frozenset(
 )
 
 
+class MavsdkFlavour:
+    """PX4's mode table for callers that speak modes (the flight loop's link-loss guard:
+    ``hold_mode``, ``modes``, ``set_mode_params``); flying itself goes through MAVSDK."""
+
+    name = PX4.name
+    autopilot_id = PX4.autopilot_id
+    modes = PX4.modes
+    setpoint_mode = PX4.setpoint_mode
+    hold_mode = PX4.hold_mode
+
+    def __init__(self, host: MavsdkVehicle) -> None:
+        self.host = host
+        self._names = {v: k for k, v in self.modes.items()}
+
+    def mode_name(self, custom_mode: int) -> str:
+        return self._names.get(int(custom_mode), f"mode {int(custom_mode):#x}")
+
+    def set_mode_params(self, mode: str) -> tuple[float, float, float]:
+        return PX4.set_mode_params(self, mode)  # type: ignore[arg-type]  # reads modes, host.armed
+
+
 def _mavsdk_error(what: str, exc: BaseException, hint: str = "") -> BridgeError:
     res = getattr(exc, "_result", None) or getattr(exc, "result", None)
     name = getattr(res, "name", None) or str(exc).strip().splitlines()[0]
     return BridgeError(f"MAVSDK {what} failed: {name}{hint}")
+
+
+def _ignore_result(*_args: Any) -> None:
+    """Callback of the watchdog's Offboard.stop_async: the heartbeat tells the outcome."""
 
 
 class MavsdkVehicle:
@@ -101,6 +126,9 @@ class MavsdkVehicle:
         self._owns_tlog = owns_tlog
         self.signing = signing
         self.sysid = int(self.link.vehicle_sysid or system.get_system_id())
+        self.target_system = self.sysid
+        self.target_component = AUTOPILOT_COMPONENT_ID
+        self.flavour = MavsdkFlavour(self)
         self._PositionNedYaw = PositionNedYaw
         self.action = Action(system)
         self.offboard = Offboard(system)
@@ -174,8 +202,7 @@ class MavsdkVehicle:
 
     @property
     def mode(self) -> str:
-        names = {v: k for k, v in PX4.modes.items()}
-        return names.get(self.custom_mode, f"mode {self.custom_mode:#x}")
+        return self.flavour.mode_name(self.custom_mode)
 
     @property
     def last_heartbeat_age_s(self) -> float:
@@ -347,6 +374,19 @@ class MavsdkVehicle:
         )
         assert self.position_ned is not None
         return self.position_ned
+
+    def pump(self, timeout: float = 0.0) -> int:
+        """Let telemetry in for up to ``timeout`` s (the reader thread receives all the time;
+        this only waits, and does not count as planner activity for the watchdog)."""
+        if timeout > 0:
+            with self._cond:
+                self._cond.wait(timeout)
+        return 0
+
+    def send(self, msg: Any) -> None:
+        """A pymavlink message on the same socket, beside MAVSDK (fire-and-forget commands of
+        the link-loss guard); it is in the ``.tlog`` like everything else."""
+        self.mlink.send_pymavlink(msg)
 
     def to_vehicle_ne(self, north: float, east: float) -> tuple[float, float]:
         dn, de = self.local_offset
@@ -687,8 +727,9 @@ class MavsdkVehicle:
                 self._held_by_watchdog = True
                 self.watchdog_holds += 1
                 try:
-                    # HOLD where it is and end MAVSDK's stream of the stale setpoint
-                    self.offboard.stop()
+                    # HOLD where it is and end MAVSDK's stream of the stale setpoint; async,
+                    # so a dead link cannot hold the lock for MAVSDK's command timeout
+                    self.offboard.stop_async(_ignore_result)
                 except Exception:  # noqa: BLE001 - PX4's own offboard-loss failsafe remains
                     pass
             finally:
