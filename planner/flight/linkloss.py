@@ -36,6 +36,8 @@ from bridge.errors import LinkLost
 from planner.flight.state import FlightState, Move, Outcome, bfs_path
 
 MAV_CMD_DO_SET_MODE = 176
+# heartbeats come at 1 Hz: a shorter silence is a normal gap between two, not a lost link
+HEARTBEAT_FLOOR_S = 1.5
 LISTEN_S = 0.6  # after a reconnect: long enough for the 2 Hz patient repeat at the cell
 
 
@@ -58,7 +60,7 @@ class LinkGuard:
         self.vehicle = vehicle
         self.action = action
         self.altitude_m = altitude_m
-        self.timeout_s = timeout_s
+        self.timeout_s = max(float(timeout_s), HEARTBEAT_FLOOR_S)
         self.give_up_s = give_up_s if give_up_s is not None else max(60.0, 10.0 * timeout_s)
         self.log = log
         self.losses = 0
@@ -70,7 +72,7 @@ class LinkGuard:
         self.resumes = 0
 
     def healthy(self) -> bool:
-        return bool(self.vehicle.link_ok())
+        return bool(self.vehicle.last_heartbeat_age_s < self.timeout_s)
 
     # -- riding out a loss ----------------------------------------------------------------------
 
@@ -120,14 +122,15 @@ class LinkGuard:
                 v.pump(0.05)
             except BridgeError:
                 time.sleep(0.05)  # e.g. a TCP link closed by the other end: keep watching
-            if v.custom_mode == want and "at_s" not in entry:
-                entry["at_s"] = round(time.monotonic() - t0, 3)
-                entry["how"] = "sent while the link was down"
-            if v.link_ok() and v.last_heartbeat_age_s < min(1.5, self.timeout_s):
-                break  # heartbeats again
+            if v.last_heartbeat_age_s < 1.0:
+                break  # a fresh heartbeat: the vehicle talks again
+        if v.custom_mode == want:
+            # our fire-and-forget command got through, or the autopilot's own failsafe did it
+            entry["at_s"] = round(time.monotonic() - t0, 3)
+            entry["how"] = "in effect when the link returned"
         lost = time.monotonic() - t0
         self.lost_s += lost
-        if v.custom_mode != want:
+        if "how" not in entry:
             # the link is back before the action was seen: command it now, ACKed
             v.finish(self.action)
             entry["at_s"] = round(time.monotonic() - t0, 3)

@@ -327,11 +327,12 @@ def _recover(
     """Ride out a lost link, then settle the step in flight (applied: its record; else None).
     A link that drops again while the vehicle is being taken back starts the wait again."""
     from bridge.errors import LinkLost
-    from planner.flight.linkloss import LinkGaveUp, resolve
+    from planner.flight.linkloss import LinkGaveUp, listen, resolve
 
     while True:
         try:
             guard.ride_out(state.step, why)
+            listen(vehicle)  # the detector's 2 Hz repeat, now that the bridge knows the cell
             return resolve(state, vehicle, mv, log, guard, why="link")
         except LinkGaveUp:
             raise
