@@ -65,7 +65,8 @@ class Tap:
         self.wrong: list[dict[str, Any]] = []
         self.drops_started: list[tuple[int, float]] = []
         self.slowest_s = 0.0
-        self.t_drop_steps: list[float] = []
+        self.last_setpoint_step = 0
+        self.reasons: Counter[str] = Counter()
 
     def goto_cell(self, x: int, y: int) -> Any:
         self.calls += 1
@@ -81,6 +82,8 @@ class Tap:
         self.slowest_s = max(self.slowest_s, dt)
         ap = self.mock.autopilot
         truth = ap.cell()
+        self.last_setpoint_step = step
+        self.reasons[getattr(out, "reason", "") or ("moved" if out.moved else "bump")] += 1
         if (int(out.cell[0]), int(out.cell[1])) != truth:
             self.wrong.append(
                 {"step": step, "believed": list(out.cell), "truth": list(truth),
@@ -146,6 +149,8 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         "drops": a.drops,
         "drop_len_s": a.drop_len,
         "mission": m.name,
+        "ride_through": a.ride_through,
+        "clean_takeoff": a.clean_takeoff,
     }
     error = None
     ride: list[dict[str, Any]] = []
@@ -156,7 +161,11 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         try:
             v = connect(m, mock.url, tlog=Path(tmp) / "soak.tlog", mock=True, opts=opts,
                         instant_mock=True)  # fmt: skip
+            link = mock.link
+            if a.clean_takeoff:  # faults only once flying (see --clean-takeoff)
+                link.on = {0: False, 1: False}  # type: ignore[union-attr]
             v.prepare(m.flight.altitude_m)
+            link.on = {0: fs.directions != "rx", 1: fs.directions != "tx"}  # type: ignore[union-attr]
             (x, y), nb = vehicle_senses(v)
             state.begin(state.state_of(x, y), nb)
             n = a.steps
@@ -179,7 +188,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
                         while v.last_heartbeat_age_s > 1.5:
                             if time.monotonic() > end:
                                 raise
-                            time.sleep(0.05)
+                            v.pump(0.05)  # the bridge reads only when asked
             finally:
                 log.close()
         except Exception as exc:  # noqa: BLE001 - the soak reports whatever ended the flight
@@ -205,6 +214,20 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
                     continue
                 if r.get("type") == "step":
                     steps.append(r)
+    # cells the planner believes blocked that are free in the truth (a static map): false
+    # "blocked" marks can wall the learner in, after which every step is a bump without traffic
+    obst = mock.autopilot.obst
+    w = cfg.width
+    false_blocked = [
+        [int(i) % w, int(i) // w]
+        for i in range(cfg.n_states)
+        if state.sensed[i] == 1 and not obst[i]
+    ]
+    fx, fy = state.xy(state.s)
+    walled = all(
+        not state.in_grid(fx + dx, fy + dy) or state.blocked(state.state_of(fx + dx, fy + dy))
+        for dx, dy in ((0, 1), (0, -1), (-1, 0), (1, 0))
+    )
     nums = [r["step"] for r in steps]
     twice = sum(c - 1 for c in Counter(nums).values() if c > 1)
     gaps = sum(1 for p, q in zip(nums, nums[1:], strict=False) if q != p + 1)
@@ -223,6 +246,11 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         finds_kept=kept,
         finds_lost=sorted(p for p in reached if p not in state.found),
         retries=counters.get("retries"),
+        step_outcomes=dict(tap.reasons) if tap else {},
+        last_setpoint_step=tap.last_setpoint_step if tap else None,
+        false_blocked_cells=false_blocked,
+        walled_in_at_end=walled,
+        final_cell=[fx, fy],
         bridge_counters={k: v2 for k, v2 in counters.items() if k != "gate_refusals"},
         mock_failsafes=c.failsafes,
         mock_battery_failsafes=c.battery_failsafes,
@@ -255,6 +283,11 @@ def main() -> int:
         action="store_true",
         help="on LinkLost wait for heartbeats and fly the step again (the soak standing in for "
         "the flight loop's link-loss handling)",
+    )
+    p.add_argument(
+        "--clean-takeoff",
+        action="store_true",
+        help="no faults until the vehicle is prepared (take-off), then all of them",
     )
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
