@@ -50,7 +50,7 @@ truth:                   # what the built-in mock flies in (a real vehicle ignor
   mode: instant
 
 learner:
-  name: sarsa_lambda
+  name: explorer           # the paper's SR Sarsa(lambda): name: sarsa_lambda (docs/MISSIONS.md, learner)
   alpha: 0.05
   epsilon: 0.1
   gamma: 0.9

@@ -32,7 +32,7 @@ truth:
   seed: 11               # the mock's stream for obstacle moves
 
 learner:
-  name: sarsa_lambda
+  name: explorer           # the paper's SR Sarsa(lambda): name: sarsa_lambda (docs/MISSIONS.md, learner)
   alpha: 0.05
   epsilon: 0.1
   gamma: 0.9

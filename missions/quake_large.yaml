@@ -36,7 +36,7 @@ truth:
   mode: instant
 
 learner:
-  name: sarsa_lambda
+  name: explorer           # the paper's SR Sarsa(lambda): name: sarsa_lambda (docs/MISSIONS.md, learner)
   seed: 7
 
 knowledge_base: kb/quake_60x60.npz

@@ -132,7 +132,9 @@ class Truth:
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    name: str = "sarsa_lambda"
+    # the explorer by default: the paper's SR Sarsa(lambda) with a non-empty knowledge base
+    # found nobody in our flights (docs/MISSIONS.md, "learner"); it is one key away
+    name: str = "explorer"
     alpha: float = 0.05
     epsilon: float = 0.1
     gamma: float = 0.9
@@ -171,6 +173,35 @@ class Safety:
 
 
 @dataclass(frozen=True)
+class SitlConfig:
+    """Settings of the built-in mock beyond the truth map (ignored by a real vehicle):
+    link faults, a draining battery, MAVLink 2 signing. ``faults`` and ``battery`` are
+    :class:`sim.sitl.faults.FaultSettings` / :class:`sim.sitl.battery.BatterySettings` (None:
+    a perfect link, a battery that never drains)."""
+
+    faults: Any = None
+    battery: Any = None
+    signing_key_file: str | None = None  # resolved path; the key never sits in the mission
+    signing_key_env: str | None = None  # or the name of an environment variable holding it
+    signing_setup: bool = True  # the mock accepts SETUP_SIGNING (key rotation)
+
+    @property
+    def signing(self) -> bool:
+        return self.signing_key_file is not None or self.signing_key_env is not None
+
+    def signing_key(self, source: str = "mission") -> bytes | None:
+        """The 32-byte key (file or environment variable), or None without signing."""
+        if not self.signing:
+            return None
+        from sim.sitl.signing import load_key
+
+        try:
+            return load_key(self.signing_key_file, env=self.signing_key_env)
+        except (OSError, ValueError) as exc:
+            raise user_error(source, "sitl.signing", str(exc)) from None
+
+
+@dataclass(frozen=True)
 class Mission:
     """A validated mission. Build with :func:`load_mission` or :func:`parse_mission`."""
 
@@ -184,6 +215,7 @@ class Mission:
     knowledge_base: KnowledgeBaseConfig = field(default_factory=KnowledgeBaseConfig)
     search: Search = field(default_factory=Search)
     safety: Safety = field(default_factory=Safety)
+    sitl: SitlConfig = field(default_factory=SitlConfig)
     description: str = ""
     text: str = field(default="", repr=False, compare=False)  # the file as read
     # truth_map() result; init=False so replace() starts a fresh cache for changed sections
@@ -582,6 +614,7 @@ class _Parser:
         kb = self.knowledge_base(top)
         search = self.search(_Section(self, "search", top.raw("search")))
         safety = self.safety(_Section(self, "safety", top.raw("safety")), flight)
+        sitl = self.sitl(_Section(self, "sitl", top.raw("sitl")))
         top.done()
         m = Mission(
             name=name,
@@ -594,6 +627,7 @@ class _Parser:
             knowledge_base=kb,
             search=search,
             safety=safety,
+            sitl=sitl,
             description=description,
             text=text,
         )
@@ -837,6 +871,84 @@ class _Parser:
         end = s.choice("end_action", d.end_action, END_ACTIONS)
         s.done()
         return Safety(margin, max_alt, loss, timeout, reserve, end)
+
+    def sitl(self, s: _Section) -> SitlConfig:
+        """``sitl:`` -> faults / battery (the mock's own dataclasses validate the values) and
+        signing (where the key is, never the key)."""
+        faults = battery = None
+        if s.has("faults"):
+            from sim.sitl.faults import FaultSettings
+
+            faults = self._settings(s, "faults", FaultSettings)
+        else:
+            s.used.add("faults")
+        if s.has("battery"):
+            from sim.sitl.battery import BatterySettings
+
+            battery = self._settings(s, "battery", BatterySettings)
+        else:
+            s.used.add("battery")
+        key_file = key_env = None
+        setup = True
+        if s.has("signing"):
+            g = _Section(self, "sitl.signing", s.raw("signing"))
+            if g.has("key_file"):
+                key_file = str(self.path_value(g.f("key_file"), g.raw("key_file")))
+            else:
+                g.used.add("key_file")
+            key_env = g.string("key_env")
+            setup = g.boolean("setup", True)
+            for bad in ("key", "passphrase", "secret"):
+                if bad in g.d:
+                    raise g.err(
+                        bad,
+                        "the key never goes in a mission file (it gets copied to the logs); "
+                        "use key_file or key_env",
+                    )
+            g.done()
+            if key_file is None and key_env is None:
+                raise g.err("key_file", "is required (or key_env): where the signing key is")
+        else:
+            s.used.add("signing")
+        s.done()
+        return SitlConfig(faults, battery, key_file, key_env, setup)
+
+    def _settings(self, s: _Section, key: str, cls: Any) -> Any:
+        v = s.raw(key)
+        path = s.f(key)
+        if not isinstance(v, dict):
+            raise self.err(path, f"must be a mapping of keys to values, got {_show(v)}")
+        fields_ = cls.__dataclass_fields__
+        for k, x in v.items():
+            # the dataclasses check ranges; the types are checked here, from the annotations
+            # (yes/no is not a number, "0.2" is not a probability)
+            f = fields_.get(k)
+            if f is None or x is None:
+                continue  # unknown keys: from_dict names them
+            kind = str(f.type).replace(" ", "")
+            where = f"{path}.{k}"
+            if kind.startswith(("float", "int")):
+                self.check_number(where, x, None, None)
+            elif kind == "bool" and not isinstance(x, bool):
+                raise self.err(where, f"must be true or false, got {_show(x)}")
+            elif kind == "str" and not isinstance(x, str):
+                raise self.err(where, f"must be a string, got {_show(x)}")
+            elif kind.startswith("tuple") and not isinstance(x, list):
+                raise self.err(where, f"must be a list, got {_show(x)}")
+        try:
+            return cls.from_dict(v)
+        except (ValueError, TypeError) as exc:
+            msg = str(exc)
+            name, sep, problem = msg.partition(": ")
+            if sep and name.isidentifier():
+                if "unknown" in problem:
+                    known = sorted(f for f in cls.__dataclass_fields__)
+                    hint = difflib.get_close_matches(name, known, n=1)
+                    extra = f" (did you mean {hint[0]!r}?)" if hint else ""
+                    raise self.err(f"{path}.{name}", f"unknown key {name!r}{extra}") from None
+                got = f", got {_show(v[name])}" if name in v and "got" not in problem else ""
+                raise self.err(f"{path}.{name}", problem + got) from None
+            raise self.err(path, msg) from None
 
     def cross_checks(self, m: Mission) -> None:
         if m.truth is None:

@@ -33,7 +33,7 @@ truth:
     S.......
     SS...#..
   flavour: {flavour}
-learner: {{seed: 3, epsilon: 0.2}}
+learner: {{name: sarsa_lambda, seed: 3, epsilon: 0.2}}  # the default is the explorer
 knowledge_base: kb.npz
 search: {{step_budget: {budget}, strategy: {strategy}, leg_steps: 60}}
 safety: {{max_alt_m: 60}}
@@ -299,7 +299,8 @@ def test_explorer_flight_and_kb(tmp_path: Path, capsys: pytest.CaptureFixture[st
     m = tmp_path / "explorer.yaml"
     m.write_text(
         MISSION.format(flavour="ardupilot", budget=1500, strategy="depth_first").replace(
-            "learner: {seed: 3, epsilon: 0.2}", "learner: {name: explorer, seed: 3}"
+            "learner: {name: sarsa_lambda, seed: 3, epsilon: 0.2}",
+            "learner: {name: explorer, seed: 3}",
         )
     )
     logs = tmp_path / "ex"

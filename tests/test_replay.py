@@ -28,7 +28,7 @@ truth:
     .#.###.#
     S.......
     SS...#..
-learner: {seed: 11, epsilon: 0.2}
+learner: {name: sarsa_lambda, seed: 11, epsilon: 0.2}  # the default is the explorer
 knowledge_base: kb.npz
 search: {step_budget: 400, strategy: breadth_first, leg_steps: 50}
 safety: {max_alt_m: 60}

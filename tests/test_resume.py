@@ -199,6 +199,7 @@ def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
             time.sleep(0.002)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
+        t_kill = time.time()
         before = _steps(logs / "decisions.jsonl")
         k = len(before)
         assert kill_at <= k < 2500
@@ -242,8 +243,10 @@ def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
 
     # the tlog reads straight across the restart (ours and mavlogdump.py)
     reader = read_tlog(logs / "flight.tlog")
-    n = sum(1 for _ in reader)
-    assert reader.error is None and n > 100
+    stamps = [r.timestamp for r in reader]
+    assert reader.error is None and len(stamps) > 100
+    after = [t for t in stamps if t > t_kill]
+    assert len(after) > 100  # the resumed run logs into the same file
     dump = subprocess.run(
         [
             sys.executable,

@@ -39,6 +39,20 @@ def bridge_settings(mission: Mission, instant_mock: bool = False) -> Any:
     )
 
 
+def mock_options(mission: Mission) -> dict[str, Any]:
+    """The mission's ``sitl:`` section as MockAutopilot keywords (faults, battery, signing)."""
+    x = mission.sitl
+    opts: dict[str, Any] = {}
+    if x.faults is not None:
+        opts["faults"] = x.faults
+    if x.battery is not None:
+        opts["battery"] = x.battery
+    if x.signing:
+        opts["signing_key"] = x.signing_key(mission.source)
+        opts["signing_setup"] = x.signing_setup
+    return opts
+
+
 def start_mock(
     mission: Mission,
     flavour: str | None = None,
@@ -68,6 +82,7 @@ def start_mock(
         speed_mps=mission.flight.speed_mps,
         seed=t.seed,
         sysid=mission.flight.system_id,
+        **mock_options(mission),
     )
     if in_process:
         mock.start_in_process("127.0.0.1:0")
@@ -79,7 +94,7 @@ def start_mock(
 def connect(
     mission: Mission,
     url: str,
-    tlog: Path | str | None,
+    tlog: Any,  # a path, an open bridge.tlog.TlogWriter (a resumed flight appends), or None
     mock: bool,
     opts: Any,
     instant_mock: bool | None = None,
@@ -95,6 +110,9 @@ def connect(
     known = [mission.cell(s) for s in mission.known_map.obstacles]
     connect_fn: Any = connect_vehicle
     extra: dict[str, Any] = {}
+    if mock and mission.sitl.signing:
+        # the built-in mock signs with the mission's key: so do we (never logged)
+        extra["signing_key"] = mission.sitl.signing_key(mission.source)
     if (getattr(opts, "backend", None) or mission.flight.backend) == "mavsdk":
         # the same Vehicle interface through MAVSDK (docs/BACKENDS.md); it has no signing
         from bridge.mavsdk_backend import connect_mavsdk_vehicle
@@ -109,7 +127,7 @@ def connect(
         geo=mission.geo_frame(),
         safety=safety_limits(mission),
         flavour=getattr(opts, "autopilot", None),
-        tlog=str(tlog) if tlog is not None else None,
+        tlog=tlog if tlog is None or not isinstance(tlog, str | Path) else str(tlog),
         heartbeat_timeout_s=getattr(opts, "heartbeat_timeout_s", 10.0),
         arm=True if mock else bool(getattr(opts, "arm", False)),
         settings=bridge_settings(mission, instant_mock=bool(instant_mock)),
