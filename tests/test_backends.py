@@ -154,6 +154,89 @@ def test_both_backends_fly_the_same_flight(
     assert runs["pymavlink"] == runs["mavsdk"]
 
 
+class _Cut:
+    """Cuts the mock's link both ways for ``seconds`` once it has accepted ``after`` setpoints
+    (right after a setpoint is acted on, before its arrival goes out)."""
+
+    def __init__(self, after: int, seconds: float) -> None:
+        self.after, self.seconds, self.until = after, seconds, -1.0
+        self.mock: Any = None
+        self.dropped = 0
+
+    def active(self, now: float) -> bool:
+        if self.until < 0 and self.mock.counters.setpoints_accepted >= self.after:
+            self.until = now + self.seconds
+        return 0 <= now < self.until
+
+    def factory(self, sock: Any) -> Any:
+        from sim.sitl.server import Link
+
+        cut = self
+
+        class CutLink(Link):
+            def send(self, data: bytes, addr: Any, now: float) -> None:
+                if cut.active(now):
+                    cut.dropped += 1
+                    return
+                super().send(data, addr, now)
+
+        return CutLink(sock)
+
+    def rx(self, data: bytes, addr: Any, now: float) -> bytes | None:
+        return None if self.active(now) else data
+
+
+def _fly_cut(tmp: Path, backend: str, name: str, monkeypatch: Any, cut: _Cut | None) -> Any:
+    from planner.flight import connect as fc
+    from planner.flight.loop import FlyOptions, fly
+    from planner.mission import parse_mission
+    from sim.sitl import MockAutopilot
+
+    text = MISSION.format(backend=backend).replace(
+        "safety: {max_alt_m: 60}",
+        "safety: {max_alt_m: 60, link_timeout_s: 0.5, link_loss_action: hold}",
+    )
+    text = text.replace("step_budget: 1200", "step_budget: 500")
+    mission = parse_mission(text, source="cut.yaml")
+
+    def start_mock(m: Any, flavour: Any = None, mode: Any = None, in_process: bool = False):
+        mk = MockAutopilot(
+            m.truth_map(),
+            m.geo_frame(),
+            flavour="px4",
+            instant=True,
+            sysid=1,
+            link_factory=None if cut is None else cut.factory,
+        )
+        if cut is not None:
+            cut.mock = mk
+            mk.rx_filter = cut.rx
+        mk.start_in_thread("127.0.0.1:0")
+        return mk, mk.url
+
+    monkeypatch.setattr(fc, "start_mock", start_mock)
+    res = fly(mission, FlyOptions(log_dir=str(tmp / name), quiet=True, no_kb=True))
+    steps = [r for r in read_decision_log(tmp / name / "decisions.jsonl") if r["type"] == "step"]
+    keys = [(r["step"], r["action"], tuple(r["outcome"]["cell"]), tuple(r["found"])) for r in steps]
+    return res, keys
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_link_loss_mid_flight(tmp_path: Path, monkeypatch: Any, backend: str) -> None:
+    from planner.flight.replay import load_flight, verify
+
+    ref, ref_keys = _fly_cut(tmp_path, backend, "ref", monkeypatch, None)
+    cut = _Cut(after=8, seconds=2.0)  # the flight takes about 22 steps
+    res, keys = _fly_cut(tmp_path, backend, "cut", monkeypatch, cut)
+    assert cut.dropped > 0
+    assert keys == ref_keys  # no step twice, none lost, the same decisions and finds
+    link = res.summary["link"]
+    assert link["losses"] == 1 and link["time_without_link_s"] > 0.2
+    assert [a["action"] for a in link["failsafe_actions"]] == ["hold"]
+    v = verify(load_flight(tmp_path / "cut"))
+    assert v.identical, v.message()
+
+
 # ----------------------------------------------------------------------------------------------
 # the bridge contract, one vehicle at a time
 
