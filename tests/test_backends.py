@@ -401,3 +401,26 @@ def test_split_packets() -> None:
     got = split_packets(bytes(a + b) + b"\x01\x02")
     assert [m for m, _ in got] == [0, 76, -1]
     assert got[0][1] == bytes(a) and got[1][1] == bytes(b)
+
+
+def test_mavsdk_url_spellings() -> None:
+    from bridge.mavsdk_backend import to_link_url
+
+    assert to_link_url("udpin://0.0.0.0:14540") == "udpin:0.0.0.0:14540"
+    assert to_link_url("udp://:14540") == "udpin:0.0.0.0:14540"
+    assert to_link_url("udpout://127.0.0.1:14560") == "udpout:127.0.0.1:14560"
+    assert to_link_url("tcpout://10.0.0.2:5760") == "tcp:10.0.0.2:5760"
+    assert to_link_url("serial:///dev/ttyUSB0:57600") == "/dev/ttyUSB0:57600"
+    assert to_link_url("udpout:127.0.0.1:14560") == "udpout:127.0.0.1:14560"
+
+
+def test_mavsdk_flies_a_mavsdk_style_url(tmp_path: Path, mock: Any) -> None:
+    from bridge.mavsdk_backend import connect_mavsdk_vehicle
+
+    url = mock.url.replace("udpout:", "udpout://")
+    v = connect_mavsdk_vehicle(url, mock.geo, arm=True, heartbeat_timeout_s=2)
+    try:
+        v.prepare(15.0)
+        assert v.goto_cell(0, 1).moved
+    finally:
+        v.close()

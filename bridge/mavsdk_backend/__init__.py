@@ -7,7 +7,7 @@ a ``raw://`` connection whose bytes travel over our own pymavlink socket
 expose (detector, proximity) are read from the same stream. See docs/BACKENDS.md.
 """
 
-from bridge.mavsdk_backend.link import MavsdkLink, split_packets
+from bridge.mavsdk_backend.link import MavsdkLink, split_packets, to_link_url
 from bridge.mavsdk_backend.vehicle import (
     NO_SIGNING_MESSAGE,
     MavsdkVehicle,
@@ -20,4 +20,5 @@ __all__ = [
     "MavsdkVehicle",
     "connect_mavsdk_vehicle",
     "split_packets",
+    "to_link_url",
 ]

@@ -63,6 +63,32 @@ def route_mavsdk_log() -> None:
     _LOG_ROUTED = True
 
 
+_MAVSDK_SCHEMES = {
+    "udpin://": "udpin:",
+    "udp://": "udpin:",  # MAVSDK's older spelling of udpin
+    "udpout://": "udpout:",
+    "tcpout://": "tcp:",
+    "tcp://": "tcp:",
+    "tcpin://": "tcpin:",
+}
+
+
+def to_link_url(url: str) -> str:
+    """Also take MAVSDK's URL spellings (``udpin://0.0.0.0:14540``, ``udp://:14540``,
+    ``udpout://H:P``, ``tcpout://H:P``, ``tcpin://H:P``, ``serial:///dev/ttyUSB0:57600``) and
+    turn them into the pymavlink ones our socket takes; anything else is passed on unchanged."""
+    u = url.strip()
+    for scheme, kind in _MAVSDK_SCHEMES.items():
+        if u.startswith(scheme):
+            rest = u[len(scheme) :]
+            if rest.startswith(":"):  # "udp://:14540": every interface
+                rest = "0.0.0.0" + rest
+            return kind + rest
+    if u.startswith("serial://"):
+        return u[len("serial://") :]
+    return url
+
+
 def split_packets(data: bytes) -> list[tuple[int, bytes]]:
     """``(msgid, packet)`` for each whole MAVLink packet in ``data`` (MAVSDK hands over one at a
     time; splitting anyway keeps one packet per ``.tlog`` record). A stray tail is kept whole
@@ -104,7 +130,9 @@ class MavsdkLink:
         route_mavsdk_log()
         self.url = url
         self.tlog = tlog
-        self.link = Link(url, tlog=tlog, source_system=system_id, source_component=component_id)
+        self.link = Link(
+            to_link_url(url), tlog=tlog, source_system=system_id, source_component=component_id
+        )
         self.on_message: Callable[[Any], None] | None = None  # the tap (reader thread)
         self.msgs_out = 0
         self.bytes_out = 0
