@@ -214,7 +214,7 @@ class Checkpointer:
 
     def write(self, state: Any) -> None:
         t = time.perf_counter()
-        snap = {"state": state.snapshot()}
+        snap = {"state": state.snapshot(copy=False)}  # serialised right away: no copies
         if self.extra is not None:
             snap["loop"] = self.extra()
         self.bytes = save(self.path, snap, state.step, self.fsync)

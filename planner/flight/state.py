@@ -512,10 +512,16 @@ class FlightState:
     )
     _ARRAYS = ("mission_known", "sensed", "visited", "met")
 
-    def snapshot(self) -> dict[str, Any]:
-        """Everything needed to continue the flight bit for bit (with the learner's state)."""
-        d: dict[str, Any] = {k: _copy(getattr(self, k)) for k in self._SCALARS}
-        d.update({k: getattr(self, k).copy() for k in self._ARRAYS})
+    def snapshot(self, copy: bool = True) -> dict[str, Any]:
+        """Everything needed to continue the flight bit for bit (with the learner's state).
+        ``copy=False`` shares the lists and arrays with the live state: only for a caller that
+        serialises at once (the checkpoint writer), where copying long segments costs more
+        than writing them."""
+        cp = _copy if copy else (lambda v: v)
+        d: dict[str, Any] = {k: cp(getattr(self, k)) for k in self._SCALARS}
+        d.update(
+            {k: cp(getattr(self, k).copy() if copy else getattr(self, k)) for k in self._ARRAYS}
+        )
         d["found"] = dict(self.found)
         d["cfg"] = self.cfg.to_dict()
         d["learner"] = self.learner.get_state()
