@@ -14,6 +14,11 @@ Lines (each has ``type``):
   ``found`` (patients first detected on this step), ``terminal``, ``events`` (``leg_end``,
   ``segment_end``, ``home``, ``end``), ``t`` seconds since take-off.
 - ``summary``: the end-of-flight summary (absent if the planner was killed).
+- Issue 5 (replay and ``--verify`` skip them): ``link_lost`` / ``link_back`` (a lost link and
+  its return: step, seconds, the failsafe action), ``reposition`` (a flight back to the step's
+  start cell after the link returned: not a step), ``resume`` (``planner fly --resume``: after
+  which step, from which checkpoint step, how many steps were re-applied from this log). A step
+  whose outcome was settled after the fact (link loss, resume) has ``resolved``.
 
 Floats are written with Python's ``repr``, which round-trips exactly, so ``--verify`` can compare
 Q values bit for bit. A torn last line (a crash mid-write) is skipped by :func:`read_decision_log`.
