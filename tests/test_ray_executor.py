@@ -19,7 +19,7 @@ import pytest
 
 from planner.cli import main as cli_main
 from planner.errors import UserError
-from planner.experiments import get_study
+from planner.experiments import get_study, ray_executor
 from planner.experiments.executor import Executor, make_executor
 from planner.experiments.runner import load_run, run_study
 from planner.experiments.sizes import QUICK
@@ -32,12 +32,17 @@ def ray_exec() -> Iterator[Any]:
     ray = pytest.importorskip("ray")
     # Ray workers cannot import this test module: ship its helpers by value.
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ex = make_executor("ray", 2)
-    try:
-        yield ex
-    finally:
-        ex.close()
-        assert not ray.is_initialized()
+    with pytest.MonkeyPatch.context() as mp:
+        # Others edit this checkout while tests run; a worker started after an edit (the kill
+        # tests start some) really runs other code, which the source check would rightly
+        # refuse. The check itself is tested with a version below.
+        mp.setattr(ray_executor, "CHECKED", tuple(k for k in ray_executor.CHECKED if k != "source"))
+        ex = make_executor("ray", 2)
+        try:
+            yield ex
+        finally:
+            ex.close()
+            assert not ray.is_initialized()
 
 
 # ---- helpers that run on the workers (module level so they pickle) --------------------------
@@ -225,6 +230,16 @@ def test_a_worker_with_other_versions_is_refused(ray_exec) -> None:
             list(ray_exec.map_unordered(abs, [-1]))
     finally:
         ray_exec._expected = expected
+
+
+def test_in_flight_cap_still_runs_everything(ray_exec, tmp_path: Path) -> None:
+    from planner.experiments.ray_executor import RayExecutor
+
+    ex = RayExecutor()  # shares the module's Ray
+    ex._in_flight = 2  # as --jobs 2 with --address
+    marks = tmp_path / "m"
+    got = dict(ex.map_unordered(functools.partial(_counted, abs, str(marks)), range(-7, 0)))
+    assert got == {i: -i for i in range(-7, 0)} and n_marks(marks) == 7
 
 
 def test_cli_runs_a_study_on_ray(ray_exec, tmp_path: Path) -> None:

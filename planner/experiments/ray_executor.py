@@ -71,6 +71,8 @@ def import_ray(loopback: bool = False) -> Any:
 
 
 _FINGERPRINT: dict[str, Any] | None = None
+# what a worker must share with the driver (keys of fingerprint())
+CHECKED: tuple[str, ...] = ("quake-planner", "source", "python", "numpy", "numba", "machine")
 
 
 def fingerprint() -> dict[str, Any]:
@@ -238,12 +240,19 @@ class RayExecutor:
             ) from err
 
     def _check(self, fp: dict[str, Any], item: Any) -> None:
-        diff = {k: (fp.get(k), v) for k, v in self._expected.items() if fp.get(k) != v}
+        diff = {
+            k: (fp.get(k), self._expected.get(k))
+            for k in CHECKED
+            if fp.get(k) != self._expected.get(k)
+        }
         if diff:
             what = ", ".join(f"{k} {w} (driver {d})" for k, (w, d) in diff.items())
+            hint = "Install the same code and versions on every node"
+            if "source" in diff:  # a worker started after an edit imports the edited files
+                hint += " (on one machine: the code changed on disk since the sweep began)"
             raise WorkerMismatch(
                 f"--executor ray: a worker runs {what}; its results could differ from a local "
-                "run. Install the same code and versions on every node."
+                f"run. {hint}."
             )
 
     def close(self) -> None:
