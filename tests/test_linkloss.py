@@ -163,3 +163,25 @@ def test_link_loss_mid_step(
     assert v.identical, v.message()
     s = json.loads((tmp_path / "cut" / "summary.json").read_text())
     assert s["link"]["losses"] == 1
+
+
+def test_link_drop_from_the_mission_faults_section(tmp_path: Path) -> None:
+    """The same promise with the mock's own fault link, set up by the mission's ``sitl.faults``
+    (a 2.5 s drop, both ways, while the flight is under way)."""
+    text = (
+        MISSION.format(flavour="px4", action="hold").replace(
+            "search: {step_budget: 700}", "search: {step_budget: 5000, expected_patients: 9}"
+        )
+        + "sitl: {faults: {drops: [[2.5, 2.5]]}}\n"
+    )
+    mission = parse_mission(text, source="ll.yaml")
+    res = fly(mission, FlyOptions(log_dir=str(tmp_path / "f"), quiet=True, no_kb=True))
+    recs = list(read_decision_log(tmp_path / "f" / "decisions.jsonl"))
+    steps = [r for r in recs if r["type"] == "step"]
+    assert [r["step"] for r in steps] == list(range(1, 5001))
+    link = res.summary["link"]
+    assert link["losses"] >= 1 and len(link["failsafe_actions"]) == link["losses"]
+    assert link["time_without_link_s"] > 1.5  # the 2.5 s drop, give or take a heartbeat
+    assert any(r["type"] == "link_back" for r in recs)
+    v = verify(load_flight(tmp_path / "f"))
+    assert v.identical, v.message()

@@ -98,6 +98,8 @@ class LinkGuard:
         v = self.vehicle
         self.losses += 1
         t0 = time.monotonic()
+        # without link since the last heartbeat (a step may have waited through its resends)
+        t_silent = t0 - min(max(v.last_heartbeat_age_s, 0.0), 3600.0)
         mode = self._mode_for(self.action)
         want = v.flavour.modes[mode]
         entry: dict[str, Any] = {"action": self.action, "step": step, "why": why}
@@ -106,7 +108,7 @@ class LinkGuard:
         while True:
             now = time.monotonic()
             if now - t0 > self.give_up_s:
-                self.lost_s += now - t0
+                self.lost_s += now - t_silent
                 raise LinkGaveUp(
                     f"the link to the vehicle on {v.link.url} stayed down for "
                     f"{self.give_up_s:g} s; its link-loss action was {self.action}. "
@@ -128,7 +130,7 @@ class LinkGuard:
             # our fire-and-forget command got through, or the autopilot's own failsafe did it
             entry["at_s"] = round(time.monotonic() - t0, 3)
             entry["how"] = "in effect when the link returned"
-        lost = time.monotonic() - t0
+        lost = time.monotonic() - t_silent
         self.lost_s += lost
         if "how" not in entry:
             # the link is back before the action was seen: command it now, ACKed
