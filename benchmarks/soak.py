@@ -128,6 +128,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         seed=t.seed,
         sysid=m.flight.system_id,
         faults=fs,
+        gcs_failsafe=a.gcs_failsafe,
     )
     # the mock's detector reports (what the planner could have found)
     ap = mock.autopilot
@@ -254,6 +255,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         bridge_counters={k: v2 for k, v2 in counters.items() if k != "gate_refusals"},
         mock_failsafes=c.failsafes,
         mock_battery_failsafes=c.battery_failsafes,
+        mock_gcs_failsafes=c.gcs_failsafes,
         mock_final_mode=mock.autopilot.mode,
         ride_through_link_losses=ride if a.ride_through else None,
         drops_started_at_steps=[s for s, _ in tap.drops_started] if tap else [],
@@ -289,6 +291,7 @@ def main() -> int:
         action="store_true",
         help="no faults until the vehicle is prepared (take-off), then all of them",
     )
+    p.add_argument("--gcs-failsafe", choices=("rtl", "land", "hold"), help="the mock's option")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     r = soak(a)

@@ -318,3 +318,54 @@ def test_udp_loss_is_seeded_and_counted_in_a_child_process(world):
     # the same 40 datagrams through a fresh link with the same seed meet the same fate
     link = FaultLink(None, fs)  # type: ignore[arg-type]
     assert sum(link.rx(b"x", ADDR, 0.0) is not None for _ in range(40)) == answered
+
+
+# ------------------------------------------------------------------------------ GCS-loss failsafe
+
+
+@pytest.mark.parametrize(
+    ("flavour", "action", "mode"),
+    [("ardupilot", "rtl", "RTL"), ("px4", "land", "LAND"), ("ardupilot", "hold", "LOITER")],
+)
+def test_gcs_heartbeat_loss_failsafe(world, flavour, action, mode):
+    from sim.sitl.testing import Harness
+
+    h = Harness(*world, flavour=flavour, gcs_failsafe=action, gcs_timeout_s=2.0, instant=False)
+    gcs_hb = h.mav.heartbeat_encode(6, 8, 0, 0, 0)
+    h.send(gcs_hb)
+    if flavour == "ardupilot":
+        h.command(176, 1, 4)
+        h.command(400, 1)
+        h.command(22, 0, 0, 0, 0, 0, 0, 10.0)
+    else:
+        for _ in range(3):
+            h.setpoint(h.ap.n, h.ap.e, -10.0)
+            h.advance(0.1)
+        h.command(176, 1, 6)
+        h.command(400, 1)
+    for _ in range(12):  # climbing, the GCS still there (and the PX4 stream alive)
+        h.send(gcs_hb)
+        h.setpoint(h.ap.n, h.ap.e, -10.0)
+        h.advance(0.5, step=0.05)
+    assert h.ap.alt > 5 and h.ap.counters.gcs_failsafes == 0
+    h.take()
+    if flavour == "px4":  # keep the offboard stream alive: only the heartbeats go
+        for _ in range(25):
+            h.setpoint(h.ap.n, h.ap.e, -10.0)
+            h.advance(0.1, step=0.05)
+    else:
+        h.advance(2.5, step=0.05)
+    msgs = h.take()
+    assert h.ap.counters.gcs_failsafes == 1 and h.ap.mode == mode
+    assert any("GCS lost" in m.text for m in h.of(msgs, "STATUSTEXT"))
+    h.send(gcs_hb)  # back: the failsafe clears, the mode stays until the GCS changes it
+    h.advance(3.0, step=0.05)
+    assert h.ap.counters.gcs_failsafes == 1
+
+
+def test_gcs_failsafe_off_by_default_and_validated(world):
+    from sim.sitl.testing import Harness
+
+    assert Harness(*world, flavour="px4").ap.gcs_failsafe is None
+    with pytest.raises(ValueError, match="gcs_failsafe"):
+        Harness(*world, flavour="px4", gcs_failsafe="panic")

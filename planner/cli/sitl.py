@@ -87,6 +87,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     f.add_argument("--drop-len", type=float, metavar="S", help="length of periodic drops (5 s)")
     f.add_argument("--fault-direction", choices=("both", "tx", "rx"), help="which way faults apply")
     f.add_argument("--fault-seed", type=int, metavar="N", help="fault seed (default --seed)")
+    f.add_argument(
+        "--gcs-failsafe",
+        choices=("rtl", "land", "hold"),
+        help="on ground-station heartbeat loss in the air (ArduPilot FS_GCS_ENABLE, PX4 "
+        "NAV_DLL_ACT; default off, as on both)",
+    )
+    f.add_argument(
+        "--gcs-timeout", type=float, default=5.0, metavar="S", help="heartbeat loss time (5 s)"
+    )
     b = p.add_argument_group("battery (drains with distance and time in the air)")
     b.add_argument(
         "--battery-m", type=float, metavar="M", help="metres of flight on a full battery (on)"
@@ -269,6 +278,8 @@ def run(args: argparse.Namespace) -> int:
             battery=battery,
             signing_key=key,
             signing_setup=not args.no_signing_setup,
+            gcs_failsafe=args.gcs_failsafe,
+            gcs_timeout_s=args.gcs_timeout,
         )
         port = mock.serve(args.bind, args.out)
     except (ValueError, OSError) as exc:
@@ -368,6 +379,8 @@ def stop_report(mock: Any) -> list[str]:
             f"signature, {c.sig_replay} replayed, {c.sig_stale} stale; "
             f"{c.signing_setups} SETUP_SIGNING accepted, {c.signing_setups_refused} refused"
         )
+    if ap.gcs_failsafe is not None:
+        out.append(f"GCS-loss failsafes: {c.gcs_failsafes} ({ap.gcs_failsafe})")
     if ap.battery is not None:
         b = ap.battery
         out.append(

@@ -155,6 +155,7 @@ class Counters:
     signing_setups_refused: int = 0
     # battery (sim.sitl.battery)
     battery_failsafes: int = 0
+    gcs_failsafes: int = 0  # ground station heartbeats lost (gcs_failsafe option)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -183,6 +184,8 @@ class Autopilot:
         signing_setup: bool = True,
         signing_link_id: int = 0,
         wall_clock: Callable[[], float] = time.time,
+        gcs_failsafe: str | None = None,
+        gcs_timeout_s: float = 5.0,
     ) -> None:
         if not 1 <= sysid <= 254 or sysid == 245:
             raise ValueError(f"system id {sysid} must be 1..254 and not 245 (MAVSDK's own)")
@@ -254,6 +257,17 @@ class Autopilot:
         self._last_tick = self.t0
         self._batt_alt = 0.0  # altitude at the last battery update (vertical distance)
         self._last_patient_tx = -1e9
+        # GCS-loss failsafe (ArduPilot FS_GCS_ENABLE / FS_GCS_TIMEOUT, PX4 NAV_DLL_ACT /
+        # COM_DL_LOSS_T; both off by default, as on the autopilots): once a ground station's
+        # heartbeat has been seen, silence for gcs_timeout_s in the air -> RTL, LAND or HOLD
+        if gcs_failsafe not in (None, "rtl", "land", "hold"):
+            raise ValueError(f"gcs_failsafe must be rtl, land, hold or None, got {gcs_failsafe!r}")
+        if not gcs_timeout_s > 0:
+            raise ValueError(f"gcs_timeout_s must be > 0, got {gcs_timeout_s!r}")
+        self.gcs_failsafe = gcs_failsafe
+        self.gcs_timeout_s = float(gcs_timeout_s)
+        self._last_gcs_hb: float | None = None
+        self._gcs_lost = False
         self._cache_key: tuple[int, int] | None = None
         self._obst_version = 0
         self._cache_senses: tuple[list[int], list[int]] = ([], [])
@@ -686,6 +700,9 @@ class Autopilot:
             if signing is not None and not self._signature_ok(signing, fr):
                 continue
             accepted += 1
+            if fr.msgid == MSG_HEARTBEAT and fr.sysid != self.sysid:
+                self._last_gcs_hb = now  # a ground station (or another vehicle) is there
+                self._gcs_lost = False
             h = self._handlers.get(fr.msgid)
             if h is None:
                 if fr.msgid != MSG_HEARTBEAT:
@@ -1391,6 +1408,22 @@ class Autopilot:
         self._statustext(SEV_CRITICAL, f"Battery failsafe: land ({b.pct:.0f}%)")
         self._enter_mode(land, now)
 
+    def _gcs_check(self, now: float) -> None:
+        last = self._last_gcs_hb
+        if last is None or self._gcs_lost or now - last <= self.gcs_timeout_s:
+            return
+        if not self.armed or self.landed == LANDED_ON_GROUND:
+            return
+        self._gcs_lost = True  # once per loss; heartbeats clear it (the mode stays)
+        hold = "HOLD" if self.flavour.name == "px4" else "LOITER"
+        mode = {"rtl": "RTL", "land": "LAND", "hold": hold}[self.gcs_failsafe]
+        if self.flavour.behaviour(self.mode) == self.flavour.behaviour(mode):
+            return
+        self.counters.failsafes += 1
+        self.counters.gcs_failsafes += 1
+        self._statustext(SEV_CRITICAL, f"Failsafe: GCS lost, {mode}")
+        self._enter_mode(mode, now)
+
     # ------------------------------------------------------------------------------ clock
 
     def next_deadline(self) -> float:
@@ -1416,6 +1449,8 @@ class Autopilot:
             self._motion(min(dt, 0.5), now)
         if self.battery is not None:
             self._battery_tick(dt, now)
+        if self.gcs_failsafe is not None:
+            self._gcs_check(now)
         f = self.flavour
         if f.needs_stream and self.mode == "OFFBOARD":
             if now - self._last_sp > self.params["COM_OF_LOSS_T"][0]:
