@@ -29,6 +29,7 @@ from bridge.errors import BridgeError
 from bridge.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
 
 _V1, _V2 = 0xFE, 0xFD
+TAP_ONLY = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "NAMED_VALUE_INT"})
 log = logging.getLogger("mavsdk")
 _LOG_ROUTED = False
 
@@ -124,6 +125,7 @@ class MavsdkLink:
         tlog: Any = None,
         system_id: int = GCS_SYSTEM_ID,
         component_id: int = GCS_COMPONENT_ID,
+        tap_only: bool = True,
     ) -> None:
         from mavsdk import Configuration, Mavsdk
 
@@ -140,6 +142,11 @@ class MavsdkLink:
         self.fed = 0  # packets handed to MAVSDK
         self.not_fed = 0  # other systems' packets, kept from MAVSDK (it flies one vehicle)
         self.reader_error: str | None = None
+        # packets that only the tap reads (MAVSDK's plugins we use ignore them): not handed
+        # to MAVSDK, which saves it parsing five of the seven packets of every grid step.
+        # None hands MAVSDK everything (e.g. for one's own MavlinkDirect subscriptions).
+        self.tap_only: frozenset[str] | None = TAP_ONLY if tap_only else None
+        self.tap_only_kept = 0
         self._out_lock = threading.Lock()
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
@@ -165,6 +172,9 @@ class MavsdkLink:
         vs = self.link.vehicle_sysid
         if vs is not None and msg.get_srcSystem() != vs:
             self.not_fed += 1
+            return
+        if self.tap_only is not None and msg.get_type() in self.tap_only:
+            self.tap_only_kept += 1
             return
         if not self._closed:
             self.sdk.pass_received_raw_bytes(bytes(msg.get_msgbuf()))

@@ -55,6 +55,8 @@ NO_SIGNING_MESSAGE = (
     "is configured: refusing to fly unsigned. Use --backend pymavlink for a signed link, or "
     "allow an unsigned MAVSDK link explicitly (allow_unsigned)"
 )
+_SENSES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE"})
+_QUIET = _SENSES | {"NAMED_VALUE_INT", "ATTITUDE", "SYS_STATUS", "LOCAL_POSITION_NED"}
 _AUTOPILOT_ONLY = frozenset(
     {"HEARTBEAT", "ATTITUDE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "SYS_STATUS"}
 )
@@ -144,6 +146,7 @@ class MavsdkVehicle:
         self.local_offset: tuple[float, float] = (0.0, 0.0)
         self.local_offset_source: str | None = None
         self._blocked_events = 0
+        self._want_senses = False  # the planner waits for proximity (tap: wake it for those)
         self._tap_pos_time = 0.0  # receive time of the latest LOCAL_POSITION_NED on the wire
         self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=20)
         # MAVSDK telemetry state
@@ -253,7 +256,11 @@ class MavsdkVehicle:
             return
         with self._cond:
             h(msg)
-            self._cond.notify_all()
+            # wake the planner only for what it may be waiting on: a step waits for MAVSDK's
+            # position callback, so waking it for each sense packet before it would only cost
+            # GIL hand-overs (proximity wakes it only while it waits for senses)
+            if t not in _QUIET or (self._want_senses and t in _SENSES):
+                self._cond.notify_all()
 
     def _on_heartbeat(self, msg: Any) -> None:
         self.custom_mode = int(msg.custom_mode)
@@ -612,9 +619,13 @@ class MavsdkVehicle:
         if s.settle_s > 0:
             self._wait(lambda: False, time.monotonic() + s.settle_s)
         if self.proximity.stale(since):
-            self._wait(
-                lambda: not self.proximity.stale(since), time.monotonic() + s.sense_timeout_s
-            )
+            self._want_senses = True
+            try:
+                self._wait(
+                    lambda: not self.proximity.stale(since), time.monotonic() + s.sense_timeout_s
+                )
+            finally:
+                self._want_senses = False
         with self._cond:
             self.cell = target
             for pid in self._transit_dets:
