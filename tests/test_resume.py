@@ -164,16 +164,30 @@ def _steps(path: Path) -> list[dict]:
     return [r for r in read_decision_log(path) if r["type"] == "step"]
 
 
-def _count_lines(path: Path) -> int:
+def _count_steps(path: Path) -> int:
     try:
         with open(path, "rb") as f:
-            return f.read().count(b"\n")
+            return f.read().count(b'{"type":"step"')
     except FileNotFoundError:
         return 0
 
 
+def _run_and_kill(cmd: list[str], log: Path, at_steps: int, env: dict) -> None:
+    """Start the planner, SIGKILL it once the decision log holds ``at_steps`` steps."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    deadline = time.monotonic() + 120
+    while _count_steps(log) < at_steps:
+        assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
+        assert time.monotonic() < deadline, "the flight did not get going"
+        time.sleep(0.002)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
 @pytest.mark.parametrize("seed", [11])
 def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
+    """Two kills: the first resume has no checkpoint (the state is rebuilt from the decision
+    log alone), the second a normal one."""
     from bridge.tlog import read_tlog
     from planner.flight.connect import start_mock
     from planner.mission import load_mission
@@ -183,26 +197,18 @@ def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
     mission = load_mission(mfile)
     mock, url = start_mock(mission, in_process=True)  # outlives the planner it serves
     logs = tmp_path / "flight"
-    kill_at = random.Random(seed).randrange(150, 1200)
+    dlog = logs / "decisions.jsonl"
+    rnd = random.Random(seed)
+    k1 = rnd.randrange(150, 900)
+    k2 = k1 + rnd.randrange(100, 600)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     try:
-        proc = subprocess.Popen(
-            _planner("--mission", str(mfile), "--connect", url, "--arm", "--log-dir", str(logs)),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            env=env,
-        )
-        deadline = time.monotonic() + 120
-        while _count_lines(logs / "decisions.jsonl") < kill_at + 1:  # + the header line
-            assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
-            assert time.monotonic() < deadline, "the flight did not get going"
-            time.sleep(0.002)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
+        first = _planner("--mission", str(mfile), "--connect", url, "--arm", "--log-dir", str(logs))
+        _run_and_kill(first, dlog, k1, env)
         t_kill = time.time()
-        before = _steps(logs / "decisions.jsonl")
-        k = len(before)
-        assert kill_at <= k < 2500
+        before = _steps(dlog)
+        n1 = len(before)
+        assert k1 <= n1 < 2500
         found_before = {p: r["step"] for r in before for p in r["found"]}
 
         # a damaged checkpoint is one clear line naming the file (on a copy of the logs)
@@ -212,6 +218,13 @@ def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
         c.write_bytes(c.read_bytes()[:-7])
         rc = main(["fly", "--quiet", "--resume", str(bad)])
         assert rc == 2
+
+        (logs / ck.CHECKPOINT).unlink()  # resume 1: from the decision log alone
+        _run_and_kill(_planner("--resume", str(logs), "--arm"), dlog, k2, env)
+        mid = _steps(dlog)
+        n2 = len(mid)
+        assert n2 >= k2 and mid[:n1] == before
+        assert (logs / ck.CHECKPOINT).exists()
 
         res = subprocess.run(
             _planner("--resume", str(logs), "--arm"),
@@ -229,13 +242,15 @@ def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
     # no step counted twice, none missing: 1..N exactly once
     assert [r["step"] for r in steps] == list(range(1, len(steps) + 1))
     resumes = [r for r in recs if r["type"] == "resume"]
-    assert len(resumes) == 1
-    # nothing logged before the kill was lost: the resume starts right after it
-    assert resumes[0]["after_step"] in (k, k + 1)  # k + 1: the step in flight settled at once
-    assert steps[:k] == before
+    assert len(resumes) == 2
+    # nothing logged before a kill was lost: each resume starts right after it
+    assert [r["after_step"] for r in resumes] == [n1, n2]
+    assert resumes[0]["from_checkpoint_step"] == 0 and resumes[0]["replayed_from_log"] == n1
+    assert 0 < resumes[1]["from_checkpoint_step"] <= n2
+    assert steps[:n1] == before and steps[:n2] == mid
     s = json.loads((logs / "summary.json").read_text())
     assert s["steps"] == len(steps) and s["end_reason"] in ("budget", "all_found")
-    assert s["link"]["resumes"] == 1
+    assert s["link"]["resumes"] == 2
     final_found = {int(p): v for p, v in s["found"].items()}
     for p, st in found_before.items():
         assert final_found[p] == st  # finds kept, with the step they were made at

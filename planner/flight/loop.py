@@ -254,6 +254,22 @@ def format_summary(s: dict[str, Any]) -> str:
         f"steps/s)",
         f"  return           env {s['env_return']:g}, shaped {s['shaped_return']:.3f}",
     ]
+    ln = s.get("link")
+    if ln and (ln.get("losses") or ln.get("resumes") or ln.get("setpoint_retries")):
+        acts = ", ".join(
+            f"{a['action']} at step {a['step']}" for a in ln.get("failsafe_actions", [])[:4]
+        )
+        lines.append(
+            f"  link             {ln['losses']} losses, {ln['time_without_link_s']:.1f} s "
+            f"without link, {ln.get('setpoint_retries', 0)} setpoint resends, "
+            f"{ln.get('resumes', 0)} resumes" + (f"; failsafe: {acts}" if acts else "")
+        )
+    if ln and ln.get("signing"):
+        sg = ln["signing"]
+        lines.append(
+            f"  signing          {sg.get('good', 0)} good, {sg.get('bad', 0)} bad signatures, "
+            f"{sg.get('rejected', 0)} rejected"
+        )
     if s.get("kb"):
         kb = s["kb"]
         lines.append(

@@ -42,6 +42,7 @@ class FlightLog:
     header: dict[str, Any] | None = None
     steps: list[dict[str, Any]] = field(default_factory=list)
     summary: dict[str, Any] | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)  # link losses, resumes
 
     @property
     def config(self) -> FlightConfig | None:
@@ -86,6 +87,8 @@ def _load_dir(d: Path) -> FlightLog:
             fl.steps.append(rec)
         elif t == "summary":
             fl.summary = rec
+        elif t in ("link_lost", "link_back", "reposition", "resume"):
+            fl.events.append(rec)  # issue 5: not steps, never re-run by --verify
     if fl.summary is None and (d / SUMMARY).exists():
         try:
             fl.summary = json.loads((d / SUMMARY).read_text(encoding="utf-8"))
@@ -157,6 +160,8 @@ def summarize(fl: FlightLog) -> dict[str, Any]:
             distance_m=sum(r["outcome"]["moved"] for r in fl.steps) * (cfg.cell_m if cfg else 1),
             end_reason=(fl.summary or {}).get("end_reason", "log ends (flight interrupted?)"),
             time_s=fl.steps[-1].get("t", 0.0) if fl.steps else 0.0,
+            link_losses=sum(e["type"] == "link_lost" for e in fl.events),
+            resumes=sum(e["type"] == "resume" for e in fl.events),
         )
     if fl.tlog is not None and fl.tlog.exists():
         st = tlog_stats(fl.tlog)
@@ -181,6 +186,11 @@ def format_report(s: dict[str, Any]) -> str:
             f"  distance flown   {s['distance_m']:.0f} m in {s['time_s']:.2f} s",
             f"  env return       {s['env_return']:g}",
         ]
+        if s.get("link_losses") or s.get("resumes"):
+            lines.append(
+                f"  interruptions    {s['link_losses']} link losses, {s['resumes']} resumes "
+                "(planner restarts)"
+            )
     if "tlog" in s:
         t = s["tlog"]
         top = ", ".join(f"{k} {v}" for k, v in list(t["messages"].items())[:6])
