@@ -22,9 +22,12 @@ started at evenly spaced steps (so they fall inside the flight whatever its spee
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import socket
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from collections import Counter
@@ -42,6 +45,45 @@ from planner.flight.state import FlightState, make_flight_learner  # noqa: E402
 from planner.mission import load_mission  # noqa: E402
 from sim.sitl import MockAutopilot  # noqa: E402
 from sim.sitl.faults import FaultSettings  # noqa: E402
+
+KEY = hashlib.sha256(b"soak passphrase").digest()
+WRONG = hashlib.sha256(b"an attacker's guess").digest()
+ATTACKER_SYSID = 254
+
+
+replayed = [0]
+
+
+def attack(port: int, stop: threading.Event, sent: list[int], captured: list[bytes]) -> None:
+    """Unsigned and wrongly signed setpoints and commands at 20 Hz (system 254, so any that got
+    through would be seen; a force-disarm among them), plus replays of genuine signed datagrams
+    the bridge sent (``captured``: as a radio eavesdropper would record them)."""
+    from pymavlink.dialects.v20 import ardupilotmega as ml
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    plain = ml.MAVLink(None, srcSystem=ATTACKER_SYSID, srcComponent=190)
+    forged = ml.MAVLink(None, srcSystem=ATTACKER_SYSID, srcComponent=190)
+    forged.signing.secret_key = WRONG
+    forged.signing.sign_outgoing = True
+    forged.signing.timestamp = int((time.time() - 1420070400) * 1e5) + 10**9  # far future
+    try:
+        while not stop.wait(0.05):
+            for mav in (plain, forged):
+                for msg in (
+                    mav.set_position_target_local_ned_encode(
+                        0, 1, 1, 1, 0xDF8, 190.0, 190.0, -15, 0, 0, 0, 0, 0, 0, 0, 0
+                    ),
+                    mav.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),
+                ):
+                    pkt = bytes(msg.pack(mav))
+                    s.sendto(pkt, ("127.0.0.1", port))
+                    sent[0] += 1
+            if captured:
+                s.sendto(captured[sent[0] % len(captured)], ("127.0.0.1", port))
+                sent[0] += 1
+                replayed[0] += 1
+    finally:
+        s.close()
 
 
 class Tap:
@@ -129,6 +171,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         sysid=m.flight.system_id,
         faults=fs,
         gcs_failsafe=a.gcs_failsafe,
+        signing_key=KEY if a.signing else None,
     )
     # the mock's detector reports (what the planner could have found)
     ap = mock.autopilot
@@ -142,6 +185,26 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         orig_arrival(now, detector)
 
     ap._arrival = arrival  # type: ignore[method-assign]
+    # the attacker's frames (system 254) that got past the signature check: must stay 0
+    attack_passed = [0]
+    orig_ok = ap._signature_ok
+
+    def signature_ok(signing: Any, fr: Any) -> bool:
+        ok = orig_ok(signing, fr)
+        if ok and fr.sysid == ATTACKER_SYSID:
+            attack_passed[0] += 1
+        return ok
+
+    ap._signature_ok = signature_ok  # type: ignore[method-assign]
+    captured: list[bytes] = []  # genuine datagrams from the bridge, for the replay attack
+    orig_receive = ap.receive
+
+    def receive(data: bytes, src: Any = None, now: float | None = None) -> int:
+        if a.signing and len(captured) < 50:  # all from the bridge: the attack starts later
+            captured.append(bytes(data))
+        return orig_receive(data, src, now)
+
+    ap.receive = receive  # type: ignore[method-assign]
     mock.start_in_thread("127.0.0.1:0")
     result: dict[str, Any] = {
         "steps_budget": a.steps,
@@ -154,14 +217,26 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         "clean_takeoff": a.clean_takeoff,
     }
     error = None
+    stop_attack = threading.Event()
+    attacks = [0]
     ride: list[dict[str, Any]] = []
     t_start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
         v = None
         tap = None
         try:
-            v = connect(m, mock.url, tlog=Path(tmp) / "soak.tlog", mock=True, opts=opts,
-                        instant_mock=True)  # fmt: skip
+            if a.signing:
+                from bridge.vehicle import connect_vehicle
+                from planner.flight.connect import bridge_settings, safety_limits
+
+                v = connect_vehicle(
+                    mock.url, m.geo_frame(), safety=safety_limits(m), flavour=None,
+                    tlog=str(Path(tmp) / "soak.tlog"), arm=True, signing_key=KEY,
+                    settings=bridge_settings(m, instant_mock=True), sysid=m.flight.system_id,
+                )  # fmt: skip
+            else:
+                v = connect(m, mock.url, tlog=Path(tmp) / "soak.tlog", mock=True, opts=opts,
+                            instant_mock=True)  # fmt: skip
             link = mock.link
             if a.clean_takeoff:  # faults only once flying (see --clean-takeoff)
                 link.on = {0: False, 1: False}  # type: ignore[union-attr]
@@ -172,6 +247,11 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
             n = a.steps
             drop_steps = [round(n * (i + 1) / (a.drops + 1)) for i in range(a.drops)]
             tap = Tap(v, mock, state, drop_steps, a.drop_len)
+            if a.signing:
+                attacker = threading.Thread(
+                    target=attack, args=(mock.port, stop_attack, attacks, captured), daemon=True
+                )
+                attacker.start()
             log = DecisionLog(Path(tmp) / "decisions.jsonl")
             log.header(cfg.to_dict(), [x, y], mission=m.name, vehicle="mock")
             try:
@@ -196,6 +276,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
             error = f"{type(exc).__name__}: {exc}"
             result["traceback_tail"] = traceback.format_exc().strip().splitlines()[-3:]
         finally:
+            stop_attack.set()
             wall = time.monotonic() - t_start
             counters = dict(v.counters) if v is not None else {}
             if v is not None:
@@ -263,6 +344,17 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         wall_s=round(wall, 1),
         steps_per_s=round(state.step / wall, 2) if wall > 0 else None,
         link={k: v2 for k, v2 in c.as_dict().items() if k.startswith("fault_")},
+        signing=(
+            {
+                "attack_frames_sent": attacks[0],
+                "of_which_replays_of_genuine_datagrams": replayed[0],
+                "attack_frames_accepted": attack_passed[0],
+                **{k: v2 for k, v2 in c.as_dict().items() if k.startswith("sig")},
+                "bridge": getattr(getattr(v, "link", None), "signing_counts", None),
+            }
+            if a.signing
+            else None
+        ),
     )
     return result
 
@@ -292,6 +384,12 @@ def main() -> int:
         help="no faults until the vehicle is prepared (take-off), then all of them",
     )
     p.add_argument("--gcs-failsafe", choices=("rtl", "land", "hold"), help="the mock's option")
+    p.add_argument(
+        "--signing",
+        action="store_true",
+        help="signed link (bridge and mock share a key) and an attacker sending unsigned, "
+        "forged and replayed setpoints and commands during the flight",
+    )
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     r = soak(a)
