@@ -29,17 +29,21 @@ def backend_benchmark(
     mission: str | Path | None = None,
     log: bool = True,
     seed: int = 7,
+    learner: str | None = None,
 ) -> dict[str, Any]:
     """:func:`flight_benchmark` with ``flight.backend`` set to ``backend`` in a copy of the
     mission (quake_a by default; its truth is inline, so the copy can live elsewhere)."""
     src = Path(mission or ROOT / "missions" / "quake_a.yaml")
     data = yaml.safe_load(src.read_text(encoding="utf-8"))
     data.setdefault("flight", {})["backend"] = backend
+    if learner is not None:  # e.g. the paper's sarsa_lambda instead of the mission's explorer
+        data["learner"] = {"name": learner, "seed": seed}
     with tempfile.TemporaryDirectory(prefix="backend-bench-") as tmp:
         p = Path(tmp) / src.name
         p.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
         r = flight_benchmark(steps, mission=p, flavour="px4", mock=mock, log=log, seed=seed)
     r["backend"] = backend
+    r["learner"] = learner or (data.get("learner") or {}).get("name")
     return r
 
 
@@ -49,13 +53,15 @@ def main() -> int:
     p.add_argument("--mock", choices=("process", "thread"), default="process")
     p.add_argument("--backend", action="append", choices=("pymavlink", "mavsdk"))
     p.add_argument("--no-log", action="store_true", help="no decision log or tlog")
+    p.add_argument("--learner", help="override the mission's learner (e.g. sarsa_lambda)")
     p.add_argument("--repeat", type=int, default=1)
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     for _ in range(a.repeat):
         for b in a.backend or ["pymavlink", "mavsdk"]:
-            r = backend_benchmark(b, a.steps, mock=a.mock, log=not a.no_log)
-            print(json.dumps(r) if a.json else f"[{b}] " + format_benchmark(r), flush=True)
+            r = backend_benchmark(b, a.steps, mock=a.mock, log=not a.no_log, learner=a.learner)
+            head = f"[{b}, learner {r['learner']}] "
+            print(json.dumps(r) if a.json else head + format_benchmark(r), flush=True)
     return 0
 
 
