@@ -313,3 +313,24 @@ def test_explorer_flight_and_kb(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert kb.trajectories[0].env_return == 4.0
     assert main(["replay", str(logs), "--verify", "--no-png"]) == 0
     assert "identical" in capsys.readouterr().out
+
+
+def test_signed_flight_from_the_mission(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``sitl.signing`` keys the built-in mock and the bridge alike; the summary reports the
+    signing counts (the key itself is never written anywhere in the logs)."""
+    secret = "correct horse battery staple"
+    monkeypatch.setenv("QUAKE_TEST_SIGNING_KEY", secret)
+    m = write_mission(tmp_path, "ardupilot", budget=300)
+    m.write_text(m.read_text() + "sitl: {signing: {key_env: QUAKE_TEST_SIGNING_KEY}}\n")
+    logs = tmp_path / "signed"
+    rc, out, err = fly(["--mission", str(m), "--log-dir", str(logs), "--no-kb"], capsys)
+    assert rc == 0, err
+    s = json.loads((logs / "summary.json").read_text())
+    sg = s["link"]["signing"]
+    assert sg["good"] > 100 and sg["unsigned_accepted"] == 0
+    assert "signing" in out
+    for f in logs.iterdir():
+        if f.is_file():
+            assert secret.encode() not in f.read_bytes(), f
