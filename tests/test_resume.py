@@ -185,7 +185,7 @@ def _run_and_kill(cmd: list[str], log: Path, at_steps: int, env: dict) -> None:
 
 
 @pytest.mark.parametrize("seed", [11])
-def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
+def test_kill_9_then_resume(tmp_path: Path, seed: int, capsys: pytest.CaptureFixture[str]) -> None:
     """Two kills: the first resume has no checkpoint (the state is rebuilt from the decision
     log alone), the second a normal one."""
     from bridge.tlog import read_tlog
@@ -275,9 +275,11 @@ def test_kill_9_then_resume(tmp_path: Path, seed: int) -> None:
         timeout=120,
     )
     assert dump.returncode == 0 and dump.stdout.count("HEARTBEAT") > 2
-    # and the whole flight re-runs to the same decisions, across the resume
+    # and the whole flight re-runs to the same decisions, across the resumes
     v = verify(load_flight(logs))
     assert v.identical, v.message()
+    assert main(["replay", str(logs), "--no-png"]) == 0
+    assert "2 resumes" in capsys.readouterr().out
 
 
 def test_resume_refusals(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
