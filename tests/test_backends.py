@@ -136,6 +136,26 @@ def test_flight_logs_and_replay(
     assert rc == 0 and "identical" in out
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_signed_mission_flies(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: Any, backend: str
+) -> None:
+    # the mission's sitl.signing key: the mock signs and checks, the bridge signs (the mavsdk
+    # backend in its transport, saying so)
+    monkeypatch.setenv("QUAKE_TEST_KEY", "our team passphrase")
+    m = tmp_path / "signed.yaml"
+    text = MISSION.format(backend=backend).replace("step_budget: 1200", "step_budget: 200")
+    m.write_text(text + "sitl: {signing: {key_env: QUAKE_TEST_KEY}}\n")
+    logs = tmp_path / "signed"
+    rc = main(["fly", "--quiet", "--no-kb", "--mission", str(m), "--log-dir", str(logs)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert ("MAVSDK has no MAVLink signing" in cap.err) == (backend == "mavsdk")
+    raw = (logs / "flight.tlog").read_bytes()
+    outs = [r for r in read_tlog(logs / "flight.tlog") if r.direction == "out"]
+    assert len(outs) > 10 and all(raw[r.offset + 8 + 2] & 0x01 for r in outs)
+
+
 def test_both_backends_fly_the_same_flight(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -357,21 +377,38 @@ def test_mavsdk_does_not_take_control_back(tmp_path: Path, mock: Any) -> None:
         v.close()
 
 
-def test_mavsdk_refuses_to_fly_unsigned(
-    tmp_path: Path, mock: Any, capsys: pytest.CaptureFixture[str]
-) -> None:
-    from bridge.mavsdk_backend import connect_mavsdk_vehicle
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_signed_link(tmp_path: Path, backend: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # a mock that drops every unsigned or wrongly signed frame: only a signed client can fly
+    from sim.sitl import MockAutopilot
 
-    with pytest.raises(BridgeError, match="cannot sign"):
-        connect_mavsdk_vehicle(mock.url, mock.geo, signing_key="secret", heartbeat_timeout_s=2)
-    v = connect_mavsdk_vehicle(
-        mock.url, mock.geo, signing_key="secret", allow_unsigned=True, heartbeat_timeout_s=2
-    )
+    key = bytes(range(32))
+    gm = parse_map(PICTURE)
+    geo = GeoFrame(36.2025, 36.1606, 90.0, 10.0, gm.width, gm.height)
+    m = MockAutopilot(gm, geo, flavour="px4", instant=True, seed=0, sysid=1, signing_key=key)
+    m.start_in_thread("127.0.0.1:0")
+    m.geo = geo  # type: ignore[attr-defined]
     try:
-        assert v.signing == "unsigned (mavsdk)"
-        assert "UNSIGNED" in capsys.readouterr().err
+        v = _vehicle(backend, m, tmp_path, signing_key=key)
+        try:
+            v.prepare(15.0)
+            assert v.goto_cell(0, 1).moved
+            assert v.link.signing_counts["good"] > 0  # what came in was checked
+        finally:
+            v.close()
+        assert m.counters.sig_good > 0 and m.counters.sig_unsigned == 0
+        assert m.counters.sig_bad == 0
+        if backend == "mavsdk":  # said at start, never silently
+            assert "MAVSDK has no MAVLink signing" in capsys.readouterr().err
+        # every packet we sent is signed, MAVSDK's too (incompat flag 0x01 in the .tlog)
+        raw = (tmp_path / "v.tlog").read_bytes()
+        outs = [r for r in read_tlog(tmp_path / "v.tlog") if r.direction == "out"]
+        assert outs and all(raw[r.offset + 8 + 2] & 0x01 for r in outs)
+        # a wrong key: the vehicle never answers, a clear error
+        with pytest.raises(BridgeError, match="no heartbeat"):
+            _connect(backend)(m.url, geo, signing_key=bytes(32), heartbeat_timeout_s=1.5)
     finally:
-        v.close()
+        m.stop()
 
 
 def test_mavsdk_is_px4_only(tmp_path: Path) -> None:

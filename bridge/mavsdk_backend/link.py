@@ -19,14 +19,16 @@ the pymavlink backend uses, so ``.tlog`` direction (source 255 = out) and replay
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import struct
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
 from bridge.errors import BridgeError
-from bridge.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link
+from bridge.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, mavlink
 
 _V1, _V2 = 0xFE, 0xFD
 TAP_ONLY = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "NAMED_VALUE_INT"})
@@ -90,6 +92,32 @@ def to_link_url(url: str) -> str:
     return url
 
 
+def sign_v2_packet(pkt: bytes, signing: Any) -> bytes | None:
+    """MAVSDK's unsigned MAVLink 2 packet, signed as pymavlink signs its own: the signed flag set
+    in the header, the CRC recomputed over it (it covers the flags), then link id, the 48-bit
+    timestamp and the first 6 bytes of sha256(key + packet + link id + timestamp). Uses and
+    advances ``signing`` (pymavlink's MAVLinkSigning of our link), so both senders share one
+    timestamp stream. None for a packet we cannot sign (MAVLink 1, unknown message id)."""
+    if len(pkt) < 12 or pkt[0] != _V2:
+        return None
+    if pkt[2] & 0x01:
+        return pkt  # already signed
+    msgid = pkt[7] | (pkt[8] << 8) | (pkt[9] << 16)
+    cls = mavlink.mavlink_map.get(msgid)
+    if cls is None:
+        return None
+    plen = pkt[1]
+    buf = bytearray(pkt[: 10 + plen])
+    buf[2] |= 0x01
+    crc = mavlink.x25crc(buf[1:])
+    crc.accumulate(struct.pack("B", cls.crc_extra))
+    buf += struct.pack("<H", crc.crc)
+    buf += struct.pack("<BQ", signing.link_id, signing.timestamp)[:7]
+    buf += hashlib.sha256(bytes(signing.secret_key) + bytes(buf)).digest()[:6]
+    signing.timestamp += 1
+    return bytes(buf)
+
+
 def split_packets(data: bytes) -> list[tuple[int, bytes]]:
     """``(msgid, packet)`` for each whole MAVLink packet in ``data`` (MAVSDK hands over one at a
     time; splitting anyway keeps one packet per ``.tlog`` record). A stray tail is kept whole
@@ -142,6 +170,8 @@ class MavsdkLink:
         self.fed = 0  # packets handed to MAVSDK
         self.not_fed = 0  # other systems' packets, kept from MAVSDK (it flies one vehicle)
         self.reader_error: str | None = None
+        self._signing: Any = None  # pymavlink's signing state once setup_signing() ran
+        self.unsigned_dropped = 0  # MAVSDK packets that could not be signed (not sent)
         # packets that only the tap reads (MAVSDK's plugins we use ignore them): not handed
         # to MAVSDK, which saves it parsing five of the seven packets of every grid step.
         # None hands MAVSDK everything (e.g. for one's own MavlinkDirect subscriptions).
@@ -186,7 +216,15 @@ class MavsdkLink:
             with self._out_lock:
                 if self._closed:
                     return
-                for msgid, pkt in split_packets(data):
+                signing = self._signing
+                for msgid, raw in split_packets(data):
+                    pkt = raw
+                    if signing is not None:
+                        signed = sign_v2_packet(raw, signing)
+                        if signed is None:  # never send unsigned on a signed link
+                            self.unsigned_dropped += 1
+                            continue
+                        pkt = signed
                     self.link.conn.write(pkt)
                     self.msgs_out += 1
                     self.bytes_out += len(pkt)
@@ -195,6 +233,18 @@ class MavsdkLink:
                         self.tlog.write(pkt)
         except Exception:  # noqa: BLE001 - a closing socket or a full buffer: MAVSDK resends
             pass
+
+    def setup_signing(self, key: bytes) -> None:
+        """MAVLink 2 signing on this link, although MAVSDK has none: incoming packets are
+        checked by pymavlink (unsigned or badly signed ones never reach the tap or MAVSDK),
+        and every packet MAVSDK hands over is signed here before it goes out."""
+        self.link.setup_signing(key, sign_outgoing=True)
+        with self._out_lock:
+            self._signing = self.link.mav.signing
+
+    @property
+    def signing_counts(self) -> dict[str, int]:
+        return self.link.signing_counts
 
     def send_pymavlink(self, msg: Any) -> None:
         """Send a pymavlink message on the same socket (used only before MAVSDK has a system:

@@ -18,9 +18,10 @@ traffic; an arrival is a position report newer than the setpoint inside the acce
 
 Where MAVSDK differs, the backend makes up for it:
 
-* **no MAVLink signing**: a signing key makes :func:`connect_mavsdk_vehicle` refuse to connect,
-  unless ``allow_unsigned=True`` (then a warning is printed and ``signing`` reads
-  ``"unsigned (mavsdk)"``);
+* **no MAVLink signing**: with a signing key the transport signs every packet MAVSDK hands it
+  and pymavlink checks every packet in before the tap or MAVSDK sees it (unsigned or forged ones
+  are dropped); :func:`connect_mavsdk_vehicle` says so at start, ``signing`` reads
+  :data:`SIGNED_BY_TRANSPORT` and ``counters["signing"]`` has pymavlink's counts;
 * **MAVSDK keeps streaming the last setpoint** whatever the Python side does: a watchdog thread
   calls ``Offboard.stop()`` (PX4 HOLD, stream ends) when no planner call has come for
   ``settings.watchdog_s``. The next ``goto_cell`` re-enters offboard at the current cell, but
@@ -47,13 +48,19 @@ from bridge.mavsdk_backend.link import MavsdkLink
 from bridge.safety import SafetyLimits, check_setpoint
 from bridge.sensing import N_DIRECTIONS, Proximity, neighbour_cell, parse_detection
 from bridge.tlog import TlogWriter
-from bridge.vehicle import BLOCKED_TEXT, BridgeSettings, CellOutcome, SenseReport
+from bridge.vehicle import (
+    BLOCKED_TEXT,
+    BridgeSettings,
+    CellOutcome,
+    SenseReport,
+    signing_key_from,
+)
 
 SET_POSITION_TARGET_LOCAL_NED = 84
-NO_SIGNING_MESSAGE = (
-    "the mavsdk backend cannot sign MAVLink (MAVSDK has no message signing), but a signing key "
-    "is configured: refusing to fly unsigned. Use --backend pymavlink for a signed link, or "
-    "allow an unsigned MAVSDK link explicitly (allow_unsigned)"
+SIGNED_BY_TRANSPORT = "signed by the transport (MAVSDK has no signing)"
+SIGNING_NOTICE = (
+    "planner: note: MAVSDK has no MAVLink signing; the mavsdk backend checks incoming "
+    "signatures and signs every packet MAVSDK sends in its own transport"
 )
 _SENSES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE"})
 _QUIET = _SENSES | {"NAMED_VALUE_INT", "ATTITUDE", "SYS_STATUS", "LOCAL_POSITION_NED"}
@@ -236,6 +243,11 @@ class MavsdkVehicle:
             "offboard_resumes": self.offboard_resumes,
             "ignored_msgs": self.ignored_msgs + ml.not_fed,
             "detection_msgs": self.detection_msgs,
+            **(
+                {"signing": ml.signing_counts, "unsigned_dropped": ml.unsigned_dropped}
+                if self.signing != "off"
+                else {}
+            ),
         }
 
     def _kick(self) -> None:
@@ -780,24 +792,18 @@ def connect_mavsdk_vehicle(
     settings: BridgeSettings | None = None,
     known_blocked: Iterable[tuple[int, int]] = (),
     sysid: int | None = None,
-    allow_unsigned: bool = False,
+    notice: Any = None,
 ) -> MavsdkVehicle:
-    """:func:`bridge.vehicle.connect_vehicle` through MAVSDK (same arguments, URLs as the
-    pymavlink backend takes them). PX4 only. A ``signing_key`` is refused (MAVSDK cannot sign)
-    unless ``allow_unsigned`` - then the flight is unsigned and a warning says so."""
+    """:func:`bridge.vehicle.connect_vehicle` through MAVSDK (same arguments; URLs as the
+    pymavlink backend takes them, or MAVSDK's spellings). PX4 only.
+
+    ``signing_key`` (32 bytes or a passphrase, as for the pymavlink backend): MAVSDK itself
+    cannot sign, so our transport does (:meth:`MavsdkLink.setup_signing`); this is said at
+    start on ``notice`` (default stderr), never done silently."""
     if flavour is not None and flavour.strip().lower() != "px4":
         raise BridgeError(
             f"the mavsdk backend flies PX4 only (Offboard); --autopilot {flavour} needs "
             "--backend pymavlink"
-        )
-    signing = "off"
-    if signing_key is not None:
-        if not allow_unsigned:
-            raise BridgeError(NO_SIGNING_MESSAGE)
-        signing = "unsigned (mavsdk)"
-        sys.stderr.write(
-            "planner: warning: MAVSDK has no MAVLink signing; the signing key is ignored and "
-            "this link is UNSIGNED (allow_unsigned)\n"
         )
     try:
         import mavsdk  # noqa: F401
@@ -811,8 +817,13 @@ def connect_mavsdk_vehicle(
         except OSError as e:
             raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
     mlink: MavsdkLink | None = None
+    signing = "off"
     try:
         mlink = MavsdkLink(url, tlog=writer)
+        if signing_key is not None:
+            mlink.setup_signing(signing_key_from(signing_key))
+            signing = SIGNED_BY_TRANSPORT
+            (notice or sys.stderr).write(SIGNING_NOTICE + "\n")
         # our heartbeat wait (one-line errors, sysid choice); MAVSDK sees every packet of it
         hb = mlink.link.wait_heartbeat(heartbeat_timeout_s, sysid)
         if int(hb.autopilot) != PX4.autopilot_id:

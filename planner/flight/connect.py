@@ -114,14 +114,10 @@ def connect(
         # the built-in mock signs with the mission's key: so do we (never logged)
         extra["signing_key"] = mission.sitl.signing_key(mission.source)
     if (getattr(opts, "backend", None) or mission.flight.backend) == "mavsdk":
-        # the same Vehicle interface through MAVSDK (docs/BACKENDS.md); it has no signing
+        # the same Vehicle interface through MAVSDK (docs/BACKENDS.md)
         from bridge.mavsdk_backend import connect_mavsdk_vehicle
 
-        connect_fn = connect_mavsdk_vehicle
-        extra = {
-            "signing_key": getattr(opts, "signing_key", None),
-            "allow_unsigned": bool(getattr(opts, "allow_unsigned", False)),
-        }
+        connect_fn = connect_mavsdk_vehicle  # a signing key in extra is kept: it signs too
     return connect_fn(
         url,
         geo=mission.geo_frame(),
