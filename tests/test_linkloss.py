@@ -100,7 +100,8 @@ def _fly(tmp: Path, name: str, monkeypatch: pytest.MonkeyPatch, cut: Cut | None,
         return mock, mock.url
 
     monkeypatch.setattr(fc, "start_mock", start_mock)
-    res = fly(mission, FlyOptions(log_dir=str(tmp / name), quiet=True, no_kb=True))
+    opts = FlyOptions(log_dir=str(tmp / name), quiet=True, no_kb=True, **kw.get("opts", {}))
+    res = fly(mission, opts)
     recs = list(read_decision_log(tmp / name / "decisions.jsonl"))
     return res, recs
 
@@ -185,3 +186,21 @@ def test_link_drop_from_the_mission_faults_section(tmp_path: Path) -> None:
     assert any(r["type"] == "link_back" for r in recs)
     v = verify(load_flight(tmp_path / "f"))
     assert v.identical, v.message()
+
+
+def test_link_that_stays_down_ends_the_flight_resumably(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bridge.errors import BridgeError
+    from planner.flight.checkpoint import CHECKPOINT, load
+
+    cut = Cut(after=60, seconds=3600.0)
+    with pytest.raises(BridgeError) as ei:
+        _fly(tmp_path, "down", monkeypatch, cut, opts={"link_give_up_s": 1.0})
+    msg = str(ei.value)
+    assert "stayed down" in msg and "--resume" in msg and "\n" not in msg
+    recs = list(read_decision_log(tmp_path / "down" / "decisions.jsonl"))
+    steps = [r for r in recs if r["type"] == "step"]
+    _hdr, snap = load(tmp_path / "down" / CHECKPOINT)
+    assert snap["state"]["step"] <= len(steps)  # the resume would re-apply the rest
+    assert recs[-1]["type"] == "summary" and recs[-1]["end_reason"] == "error"
