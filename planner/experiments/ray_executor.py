@@ -47,8 +47,23 @@ class WorkerMismatch(UserError):
     """A worker runs other code or library versions than the driver: its numbers could differ."""
 
 
-class RunLost(RuntimeError):
-    """A run's worker died more often than ``max_retries`` allows (or its node went away)."""
+class RunLost(UserError):
+    """A run's worker died more often than ``max_retries`` allows, or Ray itself went away.
+    A UserError so the CLI prints one line: the fix is to rerun (resume) or give more memory."""
+
+
+RESUME = "the runs already on disk are kept: run the same command again to resume"
+
+
+def _label(item: Any) -> str:
+    if hasattr(item, "config") and hasattr(item, "seed"):
+        return f"{item.config} seed {item.seed}"
+    return repr(item)
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0].rstrip('.')}" if text else type(err).__name__
 
 
 def import_ray(loopback: bool = False) -> Any:
@@ -208,7 +223,10 @@ class RayExecutor:
                 while nxt < len(queue) and len(pending) < limit:
                     pending[task.remote(fn, queue[nxt])] = queue[nxt]
                     nxt += 1
-                ready, _ = ray.wait(list(pending), num_returns=1)
+                try:
+                    ready, _ = ray.wait(list(pending), num_returns=1)
+                except ray.exceptions.RayError as err:
+                    raise RunLost(f"--executor ray: {_first_line(err)}; {RESUME}") from err
                 for ref in ready:
                     item = pending.pop(ref)
                     result, blob, fp = self._get(ref, item)
@@ -235,9 +253,11 @@ class RayExecutor:
             raise
         except (ex.WorkerCrashedError, ex.NodeDiedError, ex.ObjectLostError) as err:
             raise RunLost(
-                f"run {item!r} lost its worker {self.max_retries + 1} times (max_retries="
-                f"{self.max_retries}): {type(err).__name__}"
+                f"--executor ray: run {_label(item)} lost its worker {self.max_retries + 1} "
+                f"times ({type(err).__name__}); {RESUME}"
             ) from err
+        except ex.RayError as err:  # Ray itself went away (this node's raylet, the head)
+            raise RunLost(f"--executor ray: {_first_line(err)}; {RESUME}") from err
 
     def _check(self, fp: dict[str, Any], item: Any) -> None:
         diff = {
