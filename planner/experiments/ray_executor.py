@@ -203,10 +203,14 @@ class RayExecutor:
                 )
             else:
                 _check_reachable(address)
-                ray.init(address=address, logging_level="WARNING")
+                try:
+                    ray.init(address=address, logging_level="WARNING")
+                except (ConnectionError, ray.exceptions.RayError) as err:  # e.g. no token
+                    raise user_error("--address", address, _first_line(err)) from None
                 self._in_flight = jobs
             self._owns = True
-        self.jobs = int(ray.cluster_resources().get("CPU", 0)) or (jobs or 1)
+        cpus = int(ray.cluster_resources().get("CPU", 0)) or (jobs or 1)
+        self.jobs = min(cpus, self._in_flight) if self._in_flight else cpus  # runs at once
         self._expected = fingerprint()
 
     def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[tuple[T, R]]:
