@@ -257,6 +257,71 @@ def test_link_loss_mid_flight(tmp_path: Path, monkeypatch: Any, backend: str) ->
     assert v.identical, v.message()
 
 
+@pytest.mark.parametrize("backend,resume_backend", [("pymavlink", "mavsdk"), ("mavsdk", "mavsdk")])
+def test_kill_9_then_resume(tmp_path: Path, backend: str, resume_backend: str) -> None:
+    """The planner is killed mid-flight and resumed on the still-flying mock (in its own
+    process), also with the other backend: steps 1..N once each, the tlog reads across, and the
+    whole flight verifies."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from planner.flight.connect import start_mock
+    from planner.flight.replay import load_flight, verify
+    from planner.mission import load_mission
+
+    mfile = tmp_path / "m.yaml"
+    text = MISSION.format(backend="pymavlink").replace("step_budget: 1200", "step_budget: 2000")
+    mfile.write_text(text.replace("learner: {seed: 3", "learner: {name: sarsa_lambda, seed: 3"))
+    mission = load_mission(mfile)
+    mock, url = start_mock(mission, in_process=True)  # outlives the planner it serves
+    logs = tmp_path / "flight"
+    dlog = logs / "decisions.jsonl"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    fly_cmd = [sys.executable, "-m", "planner", "fly", "--quiet", "--arm"]
+
+    def steps_logged() -> int:
+        try:
+            return dlog.read_bytes().count(b'{"type":"step"')
+        except FileNotFoundError:
+            return 0
+
+    try:
+        first = [*fly_cmd, "--mission", str(mfile), "--connect", url, "--log-dir", str(logs)]
+        first.append("--no-kb")
+        proc = subprocess.Popen(
+            [*first, "--backend", backend], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+        )
+        deadline = time.monotonic() + 60
+        while steps_logged() < 200:
+            assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
+            assert time.monotonic() < deadline, "the flight did not get going"
+            time.sleep(0.002)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        n1 = steps_logged()
+        res = subprocess.run(
+            [*fly_cmd, "--resume", str(logs), "--backend", resume_backend],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+        assert res.returncode == 0, res.stderr[-3000:]
+    finally:
+        mock.stop()
+    recs = list(read_decision_log(dlog))
+    steps = [r for r in recs if r["type"] == "step"]
+    assert [r["step"] for r in steps] == list(range(1, len(steps) + 1)) and len(steps) > n1
+    assert [r["after_step"] for r in recs if r["type"] == "resume"] == [n1]
+    reader = read_tlog(logs / "flight.tlog")
+    seen = Counter(r.direction for r in reader)
+    assert reader.error is None and seen["in"] > 100 and seen["out"] > 100
+    v = verify(load_flight(logs))
+    assert v.identical, v.message()
+
+
 # ----------------------------------------------------------------------------------------------
 # the bridge contract, one vehicle at a time
 
