@@ -184,8 +184,10 @@ def _run_and_kill(cmd: list[str], log: Path, at_steps: int, env: dict) -> None:
     proc.wait()
 
 
-@pytest.mark.parametrize("seed", [11])
-def test_kill_9_then_resume(tmp_path: Path, seed: int, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize("seed,flavour", [(11, "px4"), (12, "ardupilot")])
+def test_kill_9_then_resume(
+    tmp_path: Path, seed: int, flavour: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Two kills: the first resume has no checkpoint (the state is rebuilt from the decision
     log alone), the second a normal one."""
     from bridge.tlog import read_tlog
@@ -193,7 +195,7 @@ def test_kill_9_then_resume(tmp_path: Path, seed: int, capsys: pytest.CaptureFix
     from planner.mission import load_mission
 
     mfile = tmp_path / "m.yaml"
-    mfile.write_text(MISSION)
+    mfile.write_text(MISSION.replace("flavour: px4", f"flavour: {flavour}"))
     mission = load_mission(mfile)
     mock, url = start_mock(mission, in_process=True)  # outlives the planner it serves
     logs = tmp_path / "flight"
