@@ -86,6 +86,10 @@ def attack(port: int, stop: threading.Event, sent: list[int], captured: list[byt
         s.close()
 
 
+class WallBudget(Exception):
+    """The soak's time budget ran out (``--max-wall-s``): a partial report."""
+
+
 class Tap:
     """Between the flight loop and the vehicle: starts the drops, checks each step's cell against
     the mock's truth, times the steps."""
@@ -110,7 +114,11 @@ class Tap:
         self.last_setpoint_step = 0
         self.reasons: Counter[str] = Counter()
 
+    deadline = float("inf")
+
     def goto_cell(self, x: int, y: int) -> Any:
+        if time.monotonic() > self.deadline:
+            raise WallBudget(f"--max-wall-s reached after {self.state.step} steps")
         self.calls += 1
         step = self.state.step + 1  # the step this setpoint is for
         if self.drop_steps and step >= self.drop_steps[0]:
@@ -247,6 +255,8 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
             n = a.steps
             drop_steps = [round(n * (i + 1) / (a.drops + 1)) for i in range(a.drops)]
             tap = Tap(v, mock, state, drop_steps, a.drop_len)
+            if a.max_wall_s:
+                tap.deadline = time.monotonic() + a.max_wall_s
             if a.signing:
                 attacker = threading.Thread(
                     target=attack, args=(mock.port, stop_attack, attacks, captured), daemon=True
@@ -317,6 +327,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
     kept = sorted(p for p in reached if p in state.found)
     result.update(
         completed=error is None and state.step >= a.steps,
+        stopped_by_wall_budget=bool(error and error.startswith("WallBudget")),
         error=error,
         steps_flown=state.step,
         setpoint_steps=tap.calls if tap else 0,
@@ -390,6 +401,7 @@ def main() -> int:
         help="signed link (bridge and mock share a key) and an attacker sending unsigned, "
         "forged and replayed setpoints and commands during the flight",
     )
+    p.add_argument("--max-wall-s", type=float, help="stop (partial report) after this long")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     r = soak(a)
