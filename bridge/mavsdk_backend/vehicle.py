@@ -23,7 +23,7 @@ Where MAVSDK differs, the backend makes up for it:
   are dropped); :func:`connect_mavsdk_vehicle` says so at start, ``signing`` reads
   :data:`SIGNED_BY_TRANSPORT` and ``counters["signing"]`` has pymavlink's counts;
 * **MAVSDK keeps streaming the last setpoint** whatever the Python side does: a watchdog thread
-  calls ``Offboard.stop()`` (PX4 HOLD, stream ends) when no planner call has come for
+  calls ``Offboard.stop_async()`` (PX4 HOLD, stream ends) when no planner call has come for
   ``settings.watchdog_s``. The next ``goto_cell`` re-enters offboard at the current cell, but
   only if the vehicle is still in the HOLD we left it in (a pilot who took over keeps control).
 """
