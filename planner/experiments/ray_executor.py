@@ -205,8 +205,14 @@ class RayExecutor:
                 _check_reachable(address)
                 try:
                     ray.init(address=address, logging_level="WARNING")
-                except (ConnectionError, ray.exceptions.RayError) as err:  # e.g. no token
-                    raise user_error("--address", address, _first_line(err)) from None
+                except (ConnectionError, ray.exceptions.RayError) as err:
+                    # the port answered (checked above): most likely a missing or wrong token
+                    raise user_error(
+                        "--address",
+                        address,
+                        f"{_first_line(err)} (with token authentication this machine needs the "
+                        "cluster's token; the same Ray version everywhere; see docs/CLUSTER.md)",
+                    ) from None
                 self._in_flight = jobs
             self._owns = True
         cpus = int(ray.cluster_resources().get("CPU", 0)) or (jobs or 1)
