@@ -147,7 +147,7 @@ def test_address_needs_ray_and_a_head() -> None:
         _check_reachable("127.0.0.1:1")
 
 
-@pytest.mark.parametrize("study", ["traces", "strategy"])
+@pytest.mark.parametrize("study", ["traces", "strategy", "dynamic", "classical"])
 def test_ray_equals_local_pool_to_the_bit(ray_exec, tmp_path: Path, study: str) -> None:
     st = get_study(study)
     pool = make_executor("local", 2)
