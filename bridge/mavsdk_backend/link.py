@@ -154,6 +154,7 @@ class MavsdkLink:
         system_id: int = GCS_SYSTEM_ID,
         component_id: int = GCS_COMPONENT_ID,
         tap_only: bool = True,
+        signing_key: bytes | None = None,
     ) -> None:
         from mavsdk import Configuration, Mavsdk
 
@@ -181,6 +182,9 @@ class MavsdkLink:
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
         self._closed = False
+        if signing_key is not None:
+            # before MAVSDK exists: its very first heartbeat must already go out signed
+            self.setup_signing(signing_key)
         # always_send_heartbeats: MAVSDK's own 1 Hz GCS heartbeat (udpout peers learn us)
         self.sdk = Mavsdk(Configuration.create_manual(system_id, component_id, True))
         # subscribe before the connection exists, so not even MAVSDK's first packet is lost

@@ -819,9 +819,9 @@ def connect_mavsdk_vehicle(
     mlink: MavsdkLink | None = None
     signing = "off"
     try:
-        mlink = MavsdkLink(url, tlog=writer)
-        if signing_key is not None:
-            mlink.setup_signing(signing_key_from(signing_key))
+        key = None if signing_key is None else signing_key_from(signing_key)
+        mlink = MavsdkLink(url, tlog=writer, signing_key=key)
+        if key is not None:
             signing = SIGNED_BY_TRANSPORT
             (notice or sys.stderr).write(SIGNING_NOTICE + "\n")
         # our heartbeat wait (one-line errors, sysid choice); MAVSDK sees every packet of it
