@@ -113,6 +113,7 @@ class Tap:
         self.slowest_s = 0.0
         self.last_setpoint_step = 0
         self.reasons: Counter[str] = Counter()
+        self.odd: list[dict[str, Any]] = []  # no_progress / vehicle_refused: the mock's view
 
     deadline = float("inf")
 
@@ -133,7 +134,16 @@ class Tap:
         ap = self.mock.autopilot
         truth = ap.cell()
         self.last_setpoint_step = step
-        self.reasons[getattr(out, "reason", "") or ("moved" if out.moved else "bump")] += 1
+        reason = getattr(out, "reason", "") or ("moved" if out.moved else "bump")
+        self.reasons[reason] += 1
+        if reason in ("no_progress", "vehicle_refused") and len(self.odd) < 5:
+            w = ap.w
+            self.odd.append(
+                {"step": step, "reason": reason, "target": [x, y], "mock_cell": list(truth),
+                 "mock_goal": [ap.goal % w, ap.goal // w], "mock_refused": ap._refused,
+                 "mock_mode": ap.mode, "target_blocked_in_truth": bool(ap.obst[y * w + x])
+                 if 0 <= x < w and 0 <= y < ap.h else None}
+            )  # fmt: skip
         if (int(out.cell[0]), int(out.cell[1])) != truth:
             self.wrong.append(
                 {"step": step, "believed": list(out.cell), "truth": list(truth),
@@ -340,11 +350,26 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         finds_lost=sorted(p for p in reached if p not in state.found),
         retries=counters.get("retries"),
         step_outcomes=dict(tap.reasons) if tap else {},
+        refused_or_stuck_examples=tap.odd if tap else [],
         last_setpoint_step=tap.last_setpoint_step if tap else None,
         false_blocked_cells=false_blocked,
         walled_in_at_end=walled,
         final_cell=[fx, fy],
         bridge_counters={k: v2 for k, v2 in counters.items() if k != "gate_refusals"},
+        mock_counters={
+            k: getattr(c, k)
+            for k in (
+                "setpoints_received",
+                "setpoints_accepted",
+                "setpoints_ignored",
+                "keepalives",
+                "moves",
+                "bumps",
+                "rx_bad_crc",
+                "rx_errors",
+                "commands",
+            )
+        },  # fmt: skip
         mock_failsafes=c.failsafes,
         mock_battery_failsafes=c.battery_failsafes,
         mock_gcs_failsafes=c.gcs_failsafes,
