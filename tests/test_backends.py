@@ -27,6 +27,8 @@ from planner.flight.decision_log import read_decision_log  # noqa: E402
 from sim.textmap import parse_map  # noqa: E402
 
 BACKENDS = ["pymavlink", "mavsdk"]
+# the instant mock takes OFFBOARD after one setpoint: a short PX4 pre-stream keeps tests fast
+FAST: dict[str, Any] = {"px4_prestream_s": 0.2}
 
 MISSION = """\
 name: backends
@@ -76,7 +78,9 @@ def mock() -> Any:
 
 
 def _vehicle(backend: str, mock: Any, tmp: Path, **kw: Any) -> Any:
-    settings = kw.pop("settings", BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5))
+    settings = kw.pop(
+        "settings", BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, **FAST)
+    )
     return _connect(backend)(
         mock.url,
         mock.geo,
@@ -377,7 +381,7 @@ def test_detection_reaches_the_planner(tmp_path: Path, mock: Any, backend: str) 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_link_loss(tmp_path: Path, mock: Any, backend: str) -> None:
-    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.2, max_retries=0)
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.2, max_retries=0, **FAST)
     v = _vehicle(backend, mock, tmp_path, settings=s, safety=SafetyLimits(link_timeout_s=1.0))
     try:
         v.prepare(15.0)
@@ -394,7 +398,7 @@ def test_link_loss(tmp_path: Path, mock: Any, backend: str) -> None:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_stalled_planner_ends_in_hold(tmp_path: Path, mock: Any, backend: str) -> None:
-    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3)
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3, **FAST)
     v = _vehicle(backend, mock, tmp_path, settings=s)
     try:
         v.prepare(15.0)
@@ -415,7 +419,7 @@ def test_stalled_planner_ends_in_hold(tmp_path: Path, mock: Any, backend: str) -
 
 
 def test_mavsdk_resumes_offboard_after_a_stall(tmp_path: Path, mock: Any) -> None:
-    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3)
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3, **FAST)
     v = _vehicle("mavsdk", mock, tmp_path, settings=s)
     try:
         v.prepare(15.0)
@@ -429,7 +433,7 @@ def test_mavsdk_resumes_offboard_after_a_stall(tmp_path: Path, mock: Any) -> Non
 
 
 def test_mavsdk_does_not_take_control_back(tmp_path: Path, mock: Any) -> None:
-    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3)
+    s = BridgeSettings(speed_mps=float("inf"), arrival_base_s=0.5, watchdog_s=0.3, **FAST)
     v = _vehicle("mavsdk", mock, tmp_path, settings=s)
     try:
         v.prepare(15.0)
