@@ -712,7 +712,13 @@ class MavsdkVehicle:
             # first (PX4 HOLD, stream ends), then change mode
             if self._offboard_on:
                 self._offboard_on = False
-                self._call("Offboard.stop", self.offboard.stop)
+                try:
+                    self._call("Offboard.stop", self.offboard.stop)
+                except BridgeError:
+                    # no HOLD ack (a bad link): MAVSDK has ended its stream anyway, and the
+                    # end action below matters more than the HOLD on the way to it
+                    if act == "hold":
+                        raise
             if act == "rtl":
                 self._call("Action.return_to_launch", self.action.return_to_launch)
                 want = PX4.modes["RTL"]
