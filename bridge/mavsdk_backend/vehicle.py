@@ -835,7 +835,8 @@ def connect_mavsdk_vehicle(
         if int(hb.autopilot) != PX4.autopilot_id:
             raise BridgeError(
                 f"the vehicle on {url} is not PX4 (heartbeat autopilot {int(hb.autopilot)}): "
-                "the mavsdk backend flies PX4 only; use --backend pymavlink"
+                "the mavsdk backend flies PX4 only; use --backend pymavlink (the built-in mock: "
+                "or --flavour px4)"
             )
         mlink.start()
         system = _find_system(mlink, int(hb.get_srcSystem()), heartbeat_timeout_s)
