@@ -348,6 +348,14 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         finds_reported_by_mock=sorted(reached),
         finds_kept=kept,
         finds_lost=sorted(p for p in reached if p not in state.found),
+        # a find recorded at a cell that is not the patient's (a late detector message
+        # attributed to the next cell): 0 expected
+        finds_at_wrong_cell=[
+            f
+            for f in state.finds
+            for pid in f["patients"]
+            if int(mock.autopilot.patient_of[f["cell"][1] * w + f["cell"][0]]) != pid
+        ],
         retries=counters.get("retries"),
         step_outcomes=dict(tap.reasons) if tap else {},
         refused_or_stuck_examples=tap.odd if tap else [],
