@@ -466,7 +466,7 @@ def test_signed_link(tmp_path: Path, backend: str, capsys: pytest.CaptureFixture
         finally:
             v.close()
         assert m.counters.sig_good > 0 and m.counters.sig_unsigned == 0
-        assert m.counters.sig_bad == 0
+        assert m.counters.sig_bad == 0 and m.counters.sig_replay == 0
         if backend == "mavsdk":  # said at start, never silently
             assert "MAVSDK has no MAVLink signing" in capsys.readouterr().err
         # every packet we sent is signed, MAVSDK's too (incompat flag 0x01 in the .tlog)

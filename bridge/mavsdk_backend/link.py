@@ -195,6 +195,7 @@ class MavsdkLink:
             self.link.close()
             raise BridgeError(f"MAVSDK refused its raw connection for {url}: {result!r}")
         self.link.on_message = self._on_in
+        self.link.send = self._send_locked  # type: ignore[method-assign]
 
     # -- traffic --------------------------------------------------------------------------------
 
@@ -251,10 +252,15 @@ class MavsdkLink:
         return self.link.signing_counts
 
     def send_pymavlink(self, msg: Any) -> None:
-        """Send a pymavlink message on the same socket (used only before MAVSDK has a system:
-        our heartbeat while waiting for the vehicle's)."""
+        """Send a pymavlink message on the same socket: our heartbeat while waiting for the
+        vehicle's, the link-loss guard's fire-and-forget commands."""
+        self.link.send(msg)
+
+    def _send_locked(self, msg: Any) -> None:
+        # the Link's own sends (also from inside wait_heartbeat) and MAVSDK's packets are
+        # serialised: with signing both advance one timestamp stream, which must not repeat
         with self._out_lock:
-            self.link.send(msg)
+            Link.send(self.link, msg)
 
     # -- reader ---------------------------------------------------------------------------------
 
