@@ -142,6 +142,9 @@ class Link:
         self.url = url
         self.tlog = tlog
         self.on_message: Callable[[Any], None] | None = None
+        # called after the messages of each datagram (stream links: each read) are dispatched:
+        # a vehicle's arrival bundle is one datagram, so its parts can be taken together
+        self.on_datagram_end: Callable[[], None] | None = None
         self.msgs_in = 0
         self.msgs_out = 0
         self.bytes_in = 0
@@ -249,7 +252,7 @@ class Link:
         return data or b""
 
     def _drain(self) -> list[Any]:
-        out: list[Any] = []
+        chunks: list[list[Any]] = []
         # bounded so that a flood cannot starve the caller's own deadline checks
         for _ in range(512):
             data = self._read_chunk()
@@ -257,35 +260,38 @@ class Link:
                 break
             self.bytes_in += len(data)
             if self._datagrams is not None and self.mav.buf_len() == 0:
-                out.extend(self._datagrams.decode(data))
+                msgs = self._datagrams.decode(data)
             else:
                 msgs = self.mav.parse_buffer(data)
-                if msgs:
-                    out.extend(msgs)
-        if not out:
-            # bytes of a packet split across reads may complete only with the next chunk
-            return out
+            if msgs:
+                chunks.append(msgs)
         good: list[Any] = []
+        if not chunks:
+            # bytes of a packet split across reads may complete only with the next chunk
+            return good
         now = time.monotonic()
         # one receive time for everything read together: a vehicle's arrival bundle (senses,
         # then position, in one datagram) must not look older than its own position
         self.batch_time = now
-        for m in out:
-            if m.get_type() == "BAD_DATA":
-                self.bad_packets += 1
-                continue
-            good.append(m)
-            self.msgs_in += 1
-            self.last_rx = now
-            if self.tlog is not None:
-                self.tlog.write(m.get_msgbuf())
-            if m.get_type() == "HEARTBEAT" and is_autopilot_heartbeat(m):
-                sid = m.get_srcSystem()
-                if self.vehicle_sysid is None or sid == self.vehicle_sysid:
-                    self.last_vehicle_heartbeat = now
-                    self.vehicle_heartbeat = m
-            if self.on_message is not None:
-                self.on_message(m)
+        for msgs in chunks:
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.bad_packets += 1
+                    continue
+                good.append(m)
+                self.msgs_in += 1
+                self.last_rx = now
+                if self.tlog is not None:
+                    self.tlog.write(m.get_msgbuf())
+                if m.get_type() == "HEARTBEAT" and is_autopilot_heartbeat(m):
+                    sid = m.get_srcSystem()
+                    if self.vehicle_sysid is None or sid == self.vehicle_sysid:
+                        self.last_vehicle_heartbeat = now
+                        self.vehicle_heartbeat = m
+                if self.on_message is not None:
+                    self.on_message(m)
+            if self.on_datagram_end is not None:
+                self.on_datagram_end()
         return good
 
     def wait_heartbeat(self, timeout_s: float, sysid: int | None = None) -> Any:

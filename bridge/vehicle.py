@@ -14,23 +14,33 @@ heartbeat, and PX4's setpoint stream).
    setpoint and within the acceptance radius (``acceptance_frac * cell_m``, default 0.25 cells)
    of the target. The wait is ``arrival_base_s + arrival_k * cell_m / speed_mps`` (so the same
    mission works on the instant mock, ``speed_mps=inf``, and on a real copter); on timeout the
-   setpoint is sent again, up to ``max_retries`` times (counted);
+   setpoint is sent again, up to ``max_retries`` times (counted). Flavours without a setpoint
+   stream (ArduPilot) also repeat the setpoint every ``keepalive_s`` meanwhile (counted as
+   ``setpoint_keepalives``): a lost setpoint or arrival costs that, not a whole timeout. A
+   vehicle heartbeat older than ``safety.link_timeout_s`` (at least 1.5 s) raises ``LinkLost``
+   at once, between resends;
 3. a STATUSTEXT "target blocked" from the vehicle (the mock's refusal, MAVLink conventions) ends
    the step as a bump with traffic, and the target joins the sensed-blocked cells;
 4. after the retries: if the vehicle is nearest the target it counts as arrived, if it is still
-   nearest its start cell as a bump (``reason="no_progress"``); anywhere else is an error.
+   nearest its start cell the step did not happen (``moved=False, blocked=False,
+   reason="no_progress"``: a timeout under packet loss is no obstacle; only the vehicle's
+   refusal or a proximity reading marks a cell blocked); anywhere else is an error.
 
 Senses for the new cell (``neighbours_blocked`` in action order, ``detections``) are those that
 arrived after the setpoint (the instant mock sends them just before its arrival position, in the
 same datagram); directions that have a sensor but no fresh reading are waited for, up to
-``sense_timeout_s``.
+``sense_timeout_s``, asking for them again (MAV_CMD_REQUEST_MESSAGE, every ``keepalive_s``;
+counted as ``sense_requests``) in case the arrival bundle was lost.
 ``neighbours_blocked[a]`` is True when the neighbour is off the grid, in the known map, or
 sensed blocked.
 
-Detections (NAMED_VALUE_INT "PATIENT" from component 191) are attributed to the cell the vehicle
-is in when they arrive; during a step (including its settle and sense waits), to the cell being
-entered (the mock reports a patient before its arrival position), except a patient already seen
-at the cell being left (its 2 Hz repeats while the vehicle leaves: a patient has one cell).
+Detections (NAMED_VALUE_INT "PATIENT" from component 191) are attributed by the vehicle's
+reported position when they arrive, never by the setpoint: the cell of the last position report
+of the datagram that carries the detection (the mock's arrival bundle puts the new cell's
+position right after its detection), else of the latest position received before it. A late
+repeat of the cell being left, or one arriving during ``prepare()`` after a link loss, thus stays
+with the cell the vehicle was really in. A patient has one cell: once found, its detections
+elsewhere are ignored (counted as ``detections_elsewhere``).
 
 A moving vehicle (finite ``speed_mps``) counts as arrived inside the acceptance radius, short
 of the cell centre, while it (and the mock in real time) reports the new cell's senses at the
@@ -74,6 +84,7 @@ _RESULT_NAMES = {
     6: "CANCELLED",
 }
 BLOCKED_TEXT = "target blocked"
+_HEARTBEAT_FLOOR_S = 1.5  # vehicle heartbeats come at 1 Hz: a shorter gap is no link loss
 # state that only the autopilot itself may set; proximity and detections may come from any
 # component of the vehicle (companion computers run obstacle sensors and the detector)
 _AUTOPILOT_ONLY = frozenset(
@@ -114,6 +125,9 @@ class BridgeSettings:
     use_home_offset: bool = True  # place the vehicle's local frame by HOME_POSITION/origin
     home_timeout_s: float = 1.0  # how long prepare() waits for HOME_POSITION
     adjacent_only: bool = False  # refuse cells that are not the current one or a neighbour
+    # repeat the setpoint / ask for lost senses this often while waiting; None: from the
+    # arrival timeout (a quarter, 0.1..1 s); 0: never (only the max_retries timeouts)
+    keepalive_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.setpoint_frame not in ("local", "global"):
@@ -131,6 +145,13 @@ class BridgeSettings:
         if math.isinf(self.speed_mps):
             return 0.0
         return 2.0 * self.acceptance_frac * cell_m / self.speed_mps + 0.3
+
+    def keepalive_interval_s(self, cell_m: float) -> float:
+        """How often a step repeats its setpoint (flavours without a stream) and asks for
+        missing senses while it waits (0: never)."""
+        if self.keepalive_s is not None:
+            return max(0.0, self.keepalive_s)
+        return min(1.0, max(0.1, self.arrival_timeout_s(cell_m) / 4.0))
 
     def arrival_timeout_s(self, cell_m: float) -> float:
         """How long to wait for arrival at a neighbouring cell before resending."""
@@ -150,7 +171,7 @@ class CellOutcome:
     neighbours_blocked: list[bool] = field(default_factory=lambda: [False] * N_DIRECTIONS)
     elapsed_s: float = 0.0
     retries: int = 0
-    reason: str = ""  # why blocked: a safety-gate reason, "vehicle_refused" or "no_progress"
+    reason: str = ""  # why not moved: a gate reason, "vehicle_refused" or "no_progress"
     sent: bool = False  # whether a setpoint went out
 
 
@@ -216,9 +237,8 @@ class Vehicle:
         self.sensed_blocked: set[tuple[int, int]] = set()
         self._dets_by_cell: dict[tuple[int, int], list[int]] = {}
         self.found: dict[int, tuple[int, int]] = {}  # patient id -> cell of first detection
-        self._in_transit = False
-        self._from_cell: tuple[int, int] | None = None
-        self._transit_dets: list[int] = []
+        self._pending_dets: list[int] = []  # detections of the datagram being dispatched
+        self._sense_kinds: set[int] = set()  # message ids of the proximity sensors heard
         # counters
         self.setpoints_sent = 0
         self.retries = 0
@@ -226,6 +246,11 @@ class Vehicle:
         self.vehicle_refusals = 0
         self.ignored_msgs = 0
         self.detection_msgs = 0
+        self.rtt_s: float | None = None  # the slowest clean COMMAND_ACK round trip so far
+        self.detections_elsewhere = 0  # a found patient reported at another cell: ignored
+        self.setpoint_keepalives = 0  # setpoint repeats while waiting for an arrival
+        self.sense_requests = 0  # REQUEST_MESSAGEs for senses missing after an arrival
+        self.link_lost_in_step = 0  # steps given up because the heartbeat went stale
         self._dispatch = {
             "HEARTBEAT": self._on_heartbeat,
             "LOCAL_POSITION_NED": self._on_local_position,
@@ -241,6 +266,7 @@ class Vehicle:
             "GPS_GLOBAL_ORIGIN": self._on_global_origin,
         }
         link.on_message = self._on_message
+        link.on_datagram_end = self._on_datagram_end
         self.keepalive = KeepAlive(
             self, rate_hz=self.settings.stream_hz, watchdog_s=self.settings.watchdog_s
         )
@@ -287,6 +313,10 @@ class Vehicle:
             "planner_stalls": self.keepalive.stalls,
             "ignored_msgs": self.ignored_msgs,
             "detection_msgs": self.detection_msgs,
+            "detections_elsewhere": self.detections_elsewhere,
+            "setpoint_keepalives": self.setpoint_keepalives,
+            "sense_requests": self.sense_requests,
+            "link_lost_in_step": self.link_lost_in_step,
         }
 
     def time_boot_ms(self) -> int:
@@ -362,6 +392,7 @@ class Vehicle:
             self.yaw_rad = msg.yaw
 
     def _on_proximity(self, msg: Any) -> None:
+        self._sense_kinds.add(int(msg.get_msgId()))
         self.proximity.update(
             msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad, self.link.batch_time
         )
@@ -371,14 +402,31 @@ class Vehicle:
         if pid is None:
             return
         self.detection_msgs += 1
-        if not self._in_transit:
-            if self.cell is not None:
-                self._record_detection(self.cell, pid)
+        # placed once the whole datagram is in: a position after it in the same datagram
+        # (the arrival bundle) is where the vehicle was when it saw the patient
+        self._pending_dets.append(pid)
+
+    def _on_datagram_end(self) -> None:
+        if not self._pending_dets:
             return
-        frm = self._from_cell
-        if frm is not None and pid in self._dets_by_cell.get(frm, ()):
-            return  # a repeat for the patient of the cell being left (a patient has one cell)
-        self._transit_dets.append(pid)
+        pids, self._pending_dets = self._pending_dets, []
+        cell = self._reported_cell()
+        if cell is None:
+            return  # no position yet: nowhere to put it (the detector repeats at 2 Hz)
+        for pid in pids:
+            where = self.found.get(pid)
+            if where is not None and where != cell:
+                self.detections_elsewhere += 1  # e.g. a reordered late repeat
+                continue
+            self._record_detection(cell, pid)
+
+    def _reported_cell(self) -> tuple[int, int] | None:
+        """The grid cell of the vehicle's latest position report (None: none, off the grid)."""
+        p = self.position_ned
+        if p is None:
+            return None
+        c = self.geo.ned_to_cell(p[0], p[1])
+        return c if self.geo.in_grid(*c) else None
 
     def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
         lst = self._dets_by_cell.setdefault(cell, [])
@@ -477,10 +525,13 @@ class Vehicle:
                     self.target_system, self.target_component, command, min(attempt, 255), *p
                 )
             )
-            deadline = time.monotonic() + s.command_timeout_s
+            t_cmd = time.monotonic()
+            deadline = t_cmd + s.command_timeout_s
             while True:
                 ack = self._acks.pop(command, None)
                 if ack is not None:
+                    if last is None and attempt == 0:  # a clean round trip: the link's delay
+                        self._note_rtt(time.monotonic() - t_cmd)
                     last = ack
                     if ack.result == 0:
                         return ack
@@ -509,6 +560,9 @@ class Vehicle:
             f"{s.command_retries + 1} tries"
         )
 
+    def _note_rtt(self, rtt: float) -> None:
+        self.rtt_s = rtt if self.rtt_s is None else max(self.rtt_s, rtt)
+
     def wait_quietly(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while (now := time.monotonic()) < end:
@@ -519,6 +573,19 @@ class Vehicle:
     def set_known_blocked(self, cells: Iterable[tuple[int, int]]) -> None:
         """Obstacles known before flight (the mission's known map)."""
         self.known_blocked = {tuple(c) for c in cells}  # type: ignore[misc]
+
+    def restore(
+        self,
+        sensed_blocked: Iterable[tuple[int, int]] = (),
+        detections: Iterable[tuple[tuple[int, int], int]] = (),
+    ) -> None:
+        """What an earlier connection of the same flight knew (``planner fly --resume``): the
+        cells sensed blocked (gate and ``neighbours_blocked``) and the finds as ``(cell,
+        patient id)`` pairs (so the patient stays with its cell, see the module docstring)."""
+        for c in sensed_blocked:
+            self.sensed_blocked.add((int(c[0]), int(c[1])))
+        for cell, pid in detections:
+            self._record_detection((int(cell[0]), int(cell[1])), int(pid))
 
     def prepare(self, altitude_m: float) -> None:
         """Bring the vehicle to a flyable state at ``altitude_m`` and centre it on its cell."""
@@ -609,25 +676,30 @@ class Vehicle:
         out.elapsed_s = time.perf_counter() - t0
         return out
 
-    def _fly(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
-        # "in transit" covers the settle and sense waits too: detections arriving then belong
-        # to the cell being entered (see _on_named_value_int)
-        self._in_transit, self._from_cell, self._transit_dets = True, from_cell, []
-        try:
-            return self._fly_inner(target, from_cell)
-        finally:
-            self._in_transit = False
-            for pid in self._transit_dets:  # only on an exception: keep the find, here
-                self._record_detection(from_cell, pid)
-            self._transit_dets = []
+    def _keepalive_every(self) -> float:
+        s = self.settings
+        every = s.keepalive_interval_s(self.geo.cell_m)
+        if s.keepalive_s is None and math.isinf(s.speed_mps) and self.rtt_s is not None and every:
+            # an instant vehicle answers within a round trip: repeat soon after one
+            every = min(every, max(0.02, 2.0 * self.rtt_s + 0.01))
+        return every
 
-    def _fly_inner(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
+    def _link_lost_after_s(self) -> float:
+        # heartbeats come at 1 Hz: a shorter silence is a normal gap (as the flight's LinkGuard)
+        return max(self.safety.link_timeout_s, _HEARTBEAT_FLOOR_S)
+
+    def _fly(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
         s = self.settings
         assert self.altitude_m is not None
         n, e, d = self.geo.cell_to_ned(target[0], target[1], self.altitude_m)
         yaw = self.geo.yaw_rad
         radius2 = (s.acceptance_frac * self.geo.cell_m) ** 2
         timeout = s.arrival_timeout_s(self.geo.cell_m)
+        every = self._keepalive_every()
+        # a stream (PX4) repeats the target by itself, unless `every` is sooner (instant mock)
+        streamed = self.flavour.streams_setpoints and every >= 1.0 / s.stream_hz
+        repeat = every if every > 0 and not streamed else math.inf
+        lost_after = self._link_lost_after_s()
         retries = 0
         blocked_before = self._blocked_events
         pos_before = self._pos_count
@@ -637,6 +709,7 @@ class Vehicle:
         self.flavour.send_setpoint(n, e, d, yaw)
         self.setpoints_sent += 1
         deadline = t_send + timeout
+        next_repeat = t_send + repeat
         arrived = refused = False
         while True:
             p = self.position_ned
@@ -651,6 +724,15 @@ class Vehicle:
                 refused = True
                 break
             now = time.monotonic()
+            hb_stale = self.link.last_vehicle_heartbeat + lost_after
+            if now >= hb_stale:
+                # the link is gone: say so now, not after every resend (the flight rides it out)
+                self.link_lost_in_step += 1
+                raise LinkLost(
+                    f"no heartbeat from the vehicle on {self.link.url} for "
+                    f"{now - self.link.last_vehicle_heartbeat:.1f} s while flying to cell "
+                    f"{target}"
+                )
             if now >= deadline:
                 if retries >= s.max_retries:
                     break
@@ -660,9 +742,16 @@ class Vehicle:
                 self.flavour.send_setpoint(n, e, d, yaw)
                 self.setpoints_sent += 1
                 deadline = now + timeout
+                next_repeat = now + repeat
                 continue
+            if now >= next_repeat:
+                # a lost setpoint or arrival bundle costs one repeat, not a whole timeout (the
+                # vehicle ignores a repeat of its target; the instant mock re-sends its senses)
+                self.flavour.send_setpoint(n, e, d, yaw)
+                self.setpoint_keepalives += 1
+                next_repeat = now + repeat
             keepalive.last_kick = now  # inside a bridge call the planner is not stalled
-            recv(deadline - now)
+            recv(min(deadline, next_repeat, hb_stale) - now)
         if refused:
             self.vehicle_refusals += 1
             self.sensed_blocked.add(target)
@@ -676,7 +765,8 @@ class Vehicle:
                 )
             where = self.geo.ned_to_cell(p[0], p[1])
             if where == from_cell and where != target:
-                return self._stay(from_cell, retries, "no_progress")
+                # nothing happened (e.g. every setpoint lost): no move, but no obstacle either
+                return self._stay(from_cell, retries, "no_progress", blocked=False)
             if where != target:
                 raise BridgeError(
                     f"the vehicle did not reach cell {target} after {retries} resends; it is "
@@ -692,13 +782,8 @@ class Vehicle:
         if s.settle_s > 0:
             self.wait_quietly(s.settle_s)
         if self.proximity.stale(since):
-            end = time.monotonic() + s.sense_timeout_s
-            while self.proximity.stale(since) and (now := time.monotonic()) < end:
-                recv(end - now)
+            self._wait_senses(since, every)
         self.cell = target
-        for pid in self._transit_dets:
-            self._record_detection(target, pid)
-        self._transit_dets = []
         fresh = [self.proximity.stamp[a] >= since for a in range(N_DIRECTIONS)]
         for a in range(N_DIRECTIONS):
             if fresh[a]:
@@ -733,12 +818,45 @@ class Vehicle:
             self.keepalive.last_kick = now
             self.link.recv_batch(end - now)
 
-    def _stay(self, cell: tuple[int, int], retries: int, reason: str) -> CellOutcome:
-        for pid in self._transit_dets:
-            self._record_detection(cell, pid)
-        self._transit_dets = []
+    def _wait_senses(self, since: float, every: float) -> None:
+        """Wait (at most ``sense_timeout_s``) for directions with a sensor but no reading since
+        ``since``, asking for them every ``every`` s: their arrival bundle may have been lost."""
+        end = time.monotonic() + self.settings.sense_timeout_s
+        # a moving vehicle may still be short of the centre, where it reports: not at once
+        first = 0.0 if math.isinf(self.settings.speed_mps) else every
+        next_ask = time.monotonic() + (first if every > 0 else math.inf)
+        while self.proximity.stale(since) and (now := time.monotonic()) < end:
+            if now >= next_ask:
+                for mid in sorted(self._sense_kinds):  # DISTANCE_SENSOR, OBSTACLE_DISTANCE
+                    self._request_message(mid)
+                self.sense_requests += bool(self._sense_kinds)
+                next_ask = now + every
+            self.keepalive.last_kick = now
+            self.link.recv_batch(min(end, next_ask) - now)
+
+    def _request_message(self, msgid: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE, not waited for (the message itself is the answer)."""
+        self.send(
+            self.link.mav.command_long_encode(
+                self.target_system,
+                self.target_component,
+                mavlink.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                float(msgid),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+
+    def _stay(
+        self, cell: tuple[int, int], retries: int, reason: str, blocked: bool = True
+    ) -> CellOutcome:
         return CellOutcome(
-            cell, False, True, [], self._neighbours(cell), 0.0, retries, reason, True
+            cell, False, blocked, [], self._neighbours(cell), 0.0, retries, reason, True
         )
 
     def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
@@ -807,6 +925,7 @@ def connect_vehicle(
     settings: BridgeSettings | None = None,
     known_blocked: Iterable[tuple[int, int]] = (),
     sysid: int | None = None,
+    tlog_append: bool = False,
 ) -> Vehicle:
     """Open ``url``, wait for an autopilot heartbeat, pick its flavour, return a Vehicle.
 
@@ -814,13 +933,14 @@ def connect_vehicle(
     path (created, owned and closed by the vehicle) or an open TlogWriter; ``arm`` lets
     ``prepare()`` arm the vehicle (otherwise a disarmed vehicle is an error); ``signing_key``
     turns on MAVLink 2 signing (32 bytes, or a passphrase hashed as MAVProxy does); ``sysid``
-    picks one vehicle on a shared link.
+    picks one vehicle on a shared link; ``tlog_append`` continues an existing ``.tlog`` at a
+    path (a resumed flight) instead of starting it afresh.
     """
     if isinstance(tlog, TlogWriter) or tlog is None:
         writer, owns = tlog, False
     else:
         try:
-            writer, owns = TlogWriter(tlog), True
+            writer, owns = TlogWriter(tlog, append=tlog_append), True
         except OSError as e:
             raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
     link: Link | None = None

@@ -2,6 +2,7 @@
 test_bridge_mock.py): bring-up per flavour, steps, bumps without traffic, refusals, detections,
 retries, the PX4 stream and its watchdog, finish, counters and the .tlog."""
 
+import dataclasses
 import math
 import socket
 import threading
@@ -9,7 +10,15 @@ import time
 
 import pytest
 
-from bridge import BridgeError, BridgeSettings, GeoFrame, SafetyLimits, connect_vehicle, read_tlog
+from bridge import (
+    BridgeError,
+    BridgeSettings,
+    GeoFrame,
+    LinkLost,
+    SafetyLimits,
+    connect_vehicle,
+    read_tlog,
+)
 from bridge.mavlink import mavlink
 
 CELL = 10.0
@@ -93,7 +102,10 @@ class FakeAutopilot(threading.Thread):
             blocked = c in self.obstacles or not GEO.in_grid(*c)
             d = int(50 * CELL) if blocked else int(150 * CELL)
             self.send(self.mav.distance_sensor_encode(0, 10, int(150 * CELL), d, 0, sid, orient, 0))
-        pid = self.patients.get((x, y))
+
+    def detect(self):
+        # a real detector (its own component, its own packets) reports once above the patient
+        pid = self.patients.get(GEO.ned_to_cell(self.pos[0], self.pos[1]))
         if pid is not None:
             self.send(self.det.named_value_int_encode(0, b"PATIENT", pid), self.det)
 
@@ -147,6 +159,7 @@ class FakeAutopilot(threading.Thread):
             self.pos = [mx, my, m.z]
             self.senses()
             self.position()
+            self.detect()
 
     def run(self):
         last_hb = 0.0
@@ -282,11 +295,73 @@ def test_retry_on_lost_setpoint(flight):
     t = time.monotonic()
     o = v.goto_cell(1, 0)
     took = time.monotonic() - t
-    if ap.flavour == "px4":  # the 20 Hz stream re-sends the target before any timeout
-        assert o.moved and o.retries == 0 and took < FAST.arrival_base_s
-    else:
+    # PX4's 20 Hz stream, ArduPilot's keep-alive repeat (every 0.1 s here) re-send the target
+    # long before the 0.3 s timeout
+    assert o.moved and o.retries == 0 and took < FAST.arrival_base_s
+    if ap.flavour == "ardupilot":
+        assert v.counters["setpoint_keepalives"] >= 1
+
+
+def test_retry_on_lost_setpoint_without_keepalives(tmp_path):
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.start()
+    s = dataclasses.replace(FAST, keepalive_s=0.0)
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=s
+    )
+    try:
+        v.prepare(20.0)
+        ap.drop_setpoints = 1
+        t = time.monotonic()
+        o = v.goto_cell(1, 0)
+        took = time.monotonic() - t
         assert o.moved and o.retries == 1 and v.retries == 1
-        assert took >= FAST.arrival_base_s * 0.9
+        assert took >= FAST.arrival_base_s * 0.9 and v.counters["setpoint_keepalives"] == 0
+    finally:
+        v.close()
+        ap.stop()
+
+
+def test_timeout_is_no_obstacle(flight):
+    """Every setpoint lost (packet loss): the step did not happen, but the free target is not
+    taken for an obstacle (only a refusal or a sensor says that)."""
+    v, ap, _ = flight
+    v.prepare(20.0)
+    ap.drop_setpoints = 10**6
+    o = v.goto_cell(1, 0)
+    assert not o.moved and not o.blocked and o.reason == "no_progress" and o.sent
+    assert (1, 0) not in v.sensed_blocked and not o.neighbours_blocked[3]
+    ap.drop_setpoints = 0
+    assert v.goto_cell(1, 0).moved  # and the gate lets the next try through
+
+
+def test_link_lost_as_soon_as_the_heartbeat_is_stale(tmp_path):
+    """A vehicle gone silent mid-step: LinkLost once the heartbeat is older than
+    safety.link_timeout_s (floor 1.5 s), not after every arrival retry (here 3 x 2 s)."""
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.start()
+    s = dataclasses.replace(FAST, arrival_base_s=2.0, max_retries=3)
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}",
+        GEO,
+        SafetyLimits(link_timeout_s=1.5),
+        heartbeat_timeout_s=3.0,
+        arm=True,
+        settings=s,
+    )
+    try:
+        v.prepare(20.0)
+        ap.stop()  # the vehicle falls silent
+        t = time.monotonic()
+        with pytest.raises(LinkLost, match="no heartbeat"):
+            v.goto_cell(1, 0)
+        took = time.monotonic() - t
+        assert took < 1.8, took  # heartbeat age 1.5 s at most, not 4 x 2 s of resends
+        assert v.counters["link_lost_in_step"] == 1
+    finally:
+        v.close()
 
 
 def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):

@@ -33,6 +33,7 @@ class Flavour:
     autopilot_id: ClassVar[int] = 0
     modes: ClassVar[dict[str, int]] = {}  # mode name -> heartbeat custom_mode
     setpoint_mode: ClassVar[str] = ""  # the mode that follows position setpoints
+    streams_setpoints: ClassVar[bool] = False  # the keep-alive thread repeats the target
 
     def __init__(self, host: Vehicle) -> None:
         self.host = host

@@ -54,6 +54,7 @@ class PX4(Flavour):
         "STABILIZED": px4_mode(7),
     }
     setpoint_mode: ClassVar[str] = "OFFBOARD"
+    streams_setpoints: ClassVar[bool] = True  # the 20 Hz offboard stream
     hold_mode: ClassVar[str] = "HOLD"
 
     def __init__(self, host: Any) -> None:
