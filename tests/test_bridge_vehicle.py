@@ -64,6 +64,8 @@ class FakeAutopilot(threading.Thread):
         self.stop_evt = threading.Event()
         self.setpoints = 0
         self.commands = []
+        self.detect_on_arrival = True
+        self.repeat_on_setpoint = False  # the detector's repeat crosses each new setpoint
 
     def send(self, msg, mav=None):
         mav = mav or self.mav
@@ -156,10 +158,13 @@ class FakeAutopilot(threading.Thread):
                 return
             if self.flavour == "px4" and not self.armed:
                 return
+            if self.repeat_on_setpoint and c != GEO.ned_to_cell(self.pos[0], self.pos[1]):
+                self.detect()  # still about the cell being left
             self.pos = [mx, my, m.z]
             self.senses()
             self.position()
-            self.detect()
+            if self.detect_on_arrival:
+                self.detect()
 
     def run(self):
         last_hb = 0.0
@@ -499,3 +504,69 @@ def test_hostile_values_do_not_break_the_vehicle(flight):
     assert v.local_offset == (0.0, 0.0) and v.found == {}
     o = v.goto_cell(1, 0)
     assert o.moved and o.cell == (1, 0)
+
+
+def test_late_repeat_stays_with_the_cell_being_left(flight):
+    """The detector's repeat for the cell being left arrives after the next setpoint went out
+    (and the arrival's own detection was lost): it belongs where the vehicle reported itself,
+    not to the target."""
+    v, ap, _ = flight
+    v.prepare(20.0)
+    assert v.goto_cell(0, 1).moved
+    ap.detect_on_arrival = False  # the arrival bundle's detection is lost
+    o = v.goto_cell(1, 1)
+    o = v.goto_cell(1, 2)  # the patient's cell: nothing heard yet
+    assert o.moved and o.detections == []
+    ap.detect_on_arrival, ap.repeat_on_setpoint = True, True
+    o = v.goto_cell(2, 2)  # the repeat for (1, 2) arrives after this setpoint
+    assert o.moved and o.detections == []
+    assert v.found == {5: (1, 2)}
+    assert v.sense().detections == [] and v.counters["detection_msgs"] >= 1
+
+
+def test_detection_during_prepare_goes_to_the_reported_cell(flight):
+    """After a link loss the vehicle may be elsewhere (an RTL, a hold a cell further): what
+    the detector says while prepare() takes it back belongs to where it reports itself."""
+    v, ap, _ = flight
+    if ap.flavour == "px4":
+        pytest.skip("the fake follows PX4's 20 Hz stream back to its target at once")
+    v.prepare(20.0)
+    assert v.goto_cell(0, 1).moved and v.cell == (0, 1)
+    ap.pos = [2 * CELL, 1 * CELL, -20.0]  # it drifted to the patient's cell (1, 2)
+    ap.position()
+    ap.detect()
+    v.wait_quietly(0.1)  # the flight's ride-out listens like this before it takes it back
+    v.prepare(20.0)
+    assert v.cell == (1, 2) and v.found == {5: (1, 2)}
+    assert v.sense().detections == [5]
+
+
+def test_restore_public_api(flight):
+    v, ap, _ = flight
+    v.prepare(20.0)
+    v.restore(sensed_blocked=[(1, 1)], detections=[((1, 2), 5)])
+    assert (1, 1) in v.sensed_blocked and v.found == {5: (1, 2)}
+    o = v.goto_cell(1, 1)
+    assert o.reason == "sensed_blocked" and not o.sent
+
+
+def test_tlog_append(tmp_path):
+    """A resumed flight continues its .tlog (connect_vehicle(tlog=path, tlog_append=True)),
+    closed with the vehicle like any log it opened itself."""
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.start()
+    log = tmp_path / "a.tlog"
+    counts = []
+    try:
+        for append in (False, True):
+            v = connect_vehicle(
+                f"udpin:127.0.0.1:{port}", GEO, tlog=log, tlog_append=append, heartbeat_timeout_s=3
+            )
+            v.wait_quietly(0.3)
+            v.close()
+            counts.append([r.timestamp_us for r in read_tlog(log)])
+    finally:
+        ap.stop()
+    first, both = counts
+    assert len(both) > len(first) > 0 and both[: len(first)] == first
