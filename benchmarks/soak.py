@@ -176,6 +176,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         duplicate=a.duplicate,
         reorder=a.reorder,
         seed=a.seed,
+        drops=((1e9, 1.0),),  # never: only so the link is a FaultLink (drop_for) even when clean
     )
     t = m.truth
     assert t is not None
@@ -235,6 +236,7 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         "clean_takeoff": a.clean_takeoff,
     }
     error = None
+    guards: list[Any] = []
     stop_attack = threading.Event()
     attacks = [0]
     ride: list[dict[str, Any]] = []
@@ -274,10 +276,28 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
                 attacker.start()
             log = DecisionLog(Path(tmp) / "decisions.jsonl")
             log.header(cfg.to_dict(), [x, y], mission=m.name, vehicle="mock")
+            guard = None
+            if not a.ride_through:
+                try:  # the flight loop's own link-loss handling (issue 5), as planner fly uses it
+                    from planner.flight.linkloss import LinkGuard
+
+                    guard = LinkGuard(
+                        tap,
+                        m.safety.link_loss_action,
+                        m.flight.altitude_m,
+                        m.safety.link_timeout_s,
+                        log=log,
+                    )
+                except ImportError:
+                    guard = None
+            guards.append(guard)
             try:
                 while True:
                     try:
-                        run_steps(state, tap, log)
+                        if guard is not None:
+                            run_steps(state, tap, log, guard=guard)
+                        else:
+                            run_steps(state, tap, log)
                         break
                     except LinkLost as exc:
                         if not a.ride_through:
@@ -383,6 +403,11 @@ def soak(a: argparse.Namespace) -> dict[str, Any]:
         mock_gcs_failsafes=c.gcs_failsafes,
         mock_final_mode=mock.autopilot.mode,
         ride_through_link_losses=ride if a.ride_through else None,
+        link_guard=(
+            guards[0].stats()
+            if guards and guards[0] is not None and hasattr(guards[0], "stats")
+            else None
+        ),  # fmt: skip
         drops_started_at_steps=[s for s, _ in tap.drops_started] if tap else [],
         slowest_step_s=round(tap.slowest_s, 3) if tap else None,
         wall_s=round(wall, 1),
@@ -419,8 +444,8 @@ def main() -> int:
     p.add_argument(
         "--ride-through",
         action="store_true",
-        help="on LinkLost wait for heartbeats and fly the step again (the soak standing in for "
-        "the flight loop's link-loss handling)",
+        help="instead of the flight loop's LinkGuard: on LinkLost wait for heartbeats and fly "
+        "the step again",
     )
     p.add_argument(
         "--clean-takeoff",
