@@ -369,3 +369,23 @@ def test_gcs_failsafe_off_by_default_and_validated(world):
     assert Harness(*world, flavour="px4").ap.gcs_failsafe is None
     with pytest.raises(ValueError, match="gcs_failsafe"):
         Harness(*world, flavour="px4", gcs_failsafe="panic")
+
+
+def test_planner_sitl_takes_the_missions_sitl_section(tmp_path, monkeypatch):
+    (tmp_path / "m.yaml").write_text(
+        "version: 1\nname: t\n"
+        "area: {origin: {lat: 36.2, lon: 36.1, alt_m: 90}, cell_m: 10, width: 5, height: 4}\n"
+        "flight: {altitude_m: 15}\n"
+        "truth:\n  picture: |\n    ....P\n    .##..\n    .#...\n    S....\n"
+        "sitl:\n  faults: {loss: 0.2, latency_ms: 50, drops: [[20, 5]]}\n"
+        "  battery: {capacity_m: 3000}\n  signing: {key_env: QUAKE_TEST_KEY}\n"
+    )
+    monkeypatch.setenv("QUAKE_TEST_KEY", "a passphrase")
+    p = argparse.ArgumentParser()
+    cli.add_parser(p.add_subparsers())
+    a = p.parse_args(["sitl", "--mission", str(tmp_path / "m.yaml"), "--latency", "10"])
+    _gm, _geo, d = cli._source(a)
+    fs = cli.fault_settings(a, d["faults"])
+    assert (fs.loss, fs.latency_ms, fs.drops) == (0.2, 10, ((20.0, 5.0),))  # option wins
+    assert cli.battery_settings(a, d["battery"]).capacity_m == 3000
+    assert len(d["signing_key"]) == 32

@@ -7,8 +7,8 @@ udpout:127.0.0.1:14550`` also sends to a ground station that listens there (QGro
 ``mavproxy.py --master udpin:127.0.0.1:14550``).
 
 Faults (``sim.sitl.faults``), battery (``sim.sitl.battery``) and MAVLink 2 signing
-(``sim.sitl.signing``) are options here and settings a mission can carry (``truth.faults``,
-``truth.battery``); command-line values win over the mission's. The signing key comes from a
+(``sim.sitl.signing``) are options here and settings a mission can carry (its ``sitl:``
+section); command-line values win over the mission's. The signing key comes from a
 file or an environment variable only, never from the command line.
 """
 
@@ -210,11 +210,17 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
         from sim.sitl.battery import BatterySettings
         from sim.sitl.faults import FaultSettings
 
+        sx = getattr(m, "sitl", None)  # the mission's sitl: section (faults, battery, signing)
         try:
-            faults = _mission_settings(getattr(t, "faults", None), FaultSettings)
-            battery = _mission_settings(getattr(t, "battery", None), BatterySettings)
+            faults = _mission_settings(getattr(sx, "faults", None), FaultSettings)
+            battery = _mission_settings(getattr(sx, "battery", None), BatterySettings)
         except (TypeError, ValueError) as exc:
-            raise UserError(f"{args.mission}: truth: {exc}") from None
+            raise UserError(f"{args.mission}: sitl: {exc}") from None
+        key = None
+        setup = True
+        if sx is not None and getattr(sx, "signing", False):
+            key = sx.signing_key(args.mission)  # a UserError naming the field if it fails
+            setup = bool(getattr(sx, "signing_setup", True))
         d = {
             "flavour": t.flavour,
             "instant": t.mode == "instant",
@@ -223,6 +229,8 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
             "sysid": m.flight.system_id,
             "faults": faults,
             "battery": battery,
+            "signing_key": key,
+            "signing_setup": setup,
         }
         return m.truth_map(), m.geo_frame(), d
     from bridge.geo import GeoFrame
@@ -236,7 +244,11 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
     except ValueError as exc:
         raise UserError(f"{args.map}: geo frame: {exc}") from None
     d = {"flavour": "px4", "instant": True, "speed": 5.0, "seed": 0, "sysid": 1}
-    return gm, geo, {**d, "faults": None, "battery": None}
+    return (
+        gm,
+        geo,
+        {**d, "faults": None, "battery": None, "signing_key": None, "signing_setup": True},
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -259,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         faults = fault_settings(args, d["faults"], seed=seed)
         battery = battery_settings(args, d["battery"])
-        key = signing_key(args)
+        key = signing_key(args) or d["signing_key"]  # the command line wins
     except ValueError as exc:
         raise UserError(f"sitl: {exc}") from None
     try:
@@ -277,7 +289,7 @@ def run(args: argparse.Namespace) -> int:
             faults=faults,
             battery=battery,
             signing_key=key,
-            signing_setup=not args.no_signing_setup,
+            signing_setup=d["signing_setup"] and not args.no_signing_setup,
             gcs_failsafe=args.gcs_failsafe,
             gcs_timeout_s=args.gcs_timeout,
         )
