@@ -80,6 +80,23 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="bridge backend (default: the mission's flight.backend, pymavlink); mavsdk flies "
         "PX4 through MAVSDK's Action/Offboard/Telemetry plugins (docs/BACKENDS.md)",
     )
+    g = p.add_argument_group(
+        "MAVLink 2 signing with a real vehicle (key never on the command line)"
+    )
+    g.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help="with --connect: key file (64 hex digits, 32 raw bytes, or a passphrase: key = "
+        "sha256 of it, as MAVProxy does); the built-in mock uses the mission's sitl.signing",
+    )
+    g.add_argument(
+        "--signing-key-env",
+        metavar="NAME",
+        nargs="?",
+        const="QUAKE_SIGNING_KEY",
+        help="with --connect: take the key from environment variable NAME "
+        "(default QUAKE_SIGNING_KEY)",
+    )
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     return p
 
@@ -111,6 +128,14 @@ def run(args: argparse.Namespace) -> int:
                 clash[0],
                 "cannot be changed on --resume (the flight goes on as it started)",
             )
+    signing = args.signing_key_file is not None or args.signing_key_env is not None
+    if signing and args.connect is None and args.resume is None:
+        raise user_error(
+            "command line",
+            "--signing-key-file" if args.signing_key_file is not None else "--signing-key-env",
+            "is for a real vehicle (--connect URL); the built-in mock is keyed by the "
+            "mission's sitl.signing",
+        )
     if not args.checkpoint_every >= 0:
         raise user_error(
             "command line", "--checkpoint-every", f"must be >= 0, got {args.checkpoint_every:g}"
@@ -140,6 +165,8 @@ def run(args: argparse.Namespace) -> int:
         learner=args.learner,
         resume=args.resume,
         checkpoint_every_s=args.checkpoint_every,
+        signing_key_file=args.signing_key_file,
+        signing_key_env=args.signing_key_env,
     )
     if mission is None:
         from planner.flight.loop import resume

@@ -91,6 +91,24 @@ def start_mock(
     return mock, mock.url
 
 
+def signing_key(opts: Any) -> bytes | None:
+    """The vehicle's signing key from ``opts.signing_key_file`` or ``opts.signing_key_env``
+    (the same loader and formats as ``sitl.signing``: 64 hex digits, 32 raw bytes or a
+    passphrase, sha256 as MAVProxy does); None without either. Errors name the source only."""
+    from planner.errors import user_error
+    from sim.sitl.signing import load_key
+
+    path = getattr(opts, "signing_key_file", None)
+    env = getattr(opts, "signing_key_env", None)
+    if path is None and env is None:
+        return None
+    try:
+        return load_key(path, None if path is not None else env)
+    except (OSError, ValueError) as exc:
+        flag = "--signing-key-file" if path is not None else "--signing-key-env"
+        raise user_error("command line", flag, str(exc)) from None
+
+
 def connect(
     mission: Mission,
     url: str,
@@ -98,9 +116,13 @@ def connect(
     mock: bool,
     opts: Any,
     instant_mock: bool | None = None,
+    tlog_append: bool = False,
 ) -> Any:
     """Connect the bridge to ``url`` with the mission's geo frame, safety limits and known map.
-    The mock is armed automatically; a real vehicle only with ``opts.arm``."""
+    The mock is armed automatically; a real vehicle only with ``opts.arm``. ``tlog_append``: a
+    resumed flight continues the ``.tlog`` at the path ``tlog``."""
+    import inspect
+
     from bridge.vehicle import connect_vehicle
 
     if instant_mock is None:
@@ -110,7 +132,10 @@ def connect(
     known = [mission.cell(s) for s in mission.known_map.obstacles]
     connect_fn: Any = connect_vehicle
     extra: dict[str, Any] = {}
-    if mock and mission.sitl.signing:
+    key = signing_key(opts)
+    if key is not None:
+        extra["signing_key"] = key  # a real vehicle's key (--signing-key-file/-env)
+    elif mock and mission.sitl.signing:
         # the built-in mock signs with the mission's key: so do we (never logged)
         extra["signing_key"] = mission.sitl.signing_key(mission.source)
     if (getattr(opts, "backend", None) or mission.flight.backend) == "mavsdk":
@@ -118,7 +143,15 @@ def connect(
         from bridge.mavsdk_backend import connect_mavsdk_vehicle
 
         connect_fn = connect_mavsdk_vehicle  # a signing key in extra is kept: it signs too
-    return connect_fn(
+    adopt = False
+    if tlog_append and isinstance(tlog, str | Path):
+        if "tlog_append" in inspect.signature(connect_fn).parameters:
+            extra["tlog_append"] = True
+        else:  # a backend without tlog_append: hand it an open writer and the closing of it
+            from bridge.tlog import TlogWriter
+
+            tlog, adopt = TlogWriter(tlog, append=True), True
+    v = connect_fn(
         url,
         geo=mission.geo_frame(),
         safety=safety_limits(mission),
@@ -131,3 +164,6 @@ def connect(
         sysid=mission.flight.system_id,
         **extra,
     )
+    if adopt:
+        v._owns_tlog = True  # noqa: SLF001 - that backend's way to own a writer it was given
+    return v

@@ -61,6 +61,9 @@ class FlyOptions:
     resume: str | None = None  # a log directory: continue that flight (planner fly --resume)
     checkpoint_every_s: float = 0.5  # 0: after every step (finds always checkpoint at once)
     link_give_up_s: float | None = None  # None: max(60 s, 10 x safety.link_timeout_s)
+    # MAVLink 2 signing with a real vehicle (--connect): where the key is, never the key
+    signing_key_file: str | None = None
+    signing_key_env: str | None = None
     stream: IO[str] | None = None  # progress and summary (default stdout)
 
 
@@ -348,7 +351,9 @@ def _recover(
     while True:
         try:
             guard.ride_out(state.step, why)
-            listen(vehicle)  # the detector's 2 Hz repeat, now that the bridge knows the cell
+            # the detector's 2 Hz repeat: a patient under the vehicle is only heard that way
+            # after a reconnect (the mock's re-sent arrival leaves the detector out)
+            listen(vehicle)
             return resolve(state, vehicle, mv, log, guard, why="link")
         except LinkGaveUp:
             raise
@@ -480,14 +485,16 @@ class _Session:
             if use_mock:
                 mock, url = _c.start_mock(mission, flavour=flavour, mode=opts.mock_mode)
             assert url is not None
-            tlog: Any = log_dir / TLOG
+            # a resumed flight's telemetry log goes on (appended, closed with the vehicle)
+            vehicle = _c.connect(
+                mission,
+                url,
+                tlog=log_dir / TLOG,
+                mock=use_mock,
+                opts=opts,
+                tlog_append=self.resuming,
+            )
             if self.resuming:
-                from bridge.tlog import TlogWriter
-
-                tlog = TlogWriter(log_dir / TLOG, append=True)  # the telemetry log goes on
-            vehicle = _c.connect(mission, url, tlog=tlog, mock=use_mock, opts=opts)
-            if self.resuming:
-                vehicle._owns_tlog = True  # noqa: SLF001 - closed with the vehicle, as a path is
                 _restore_vehicle(vehicle, state)
             vehicle.prepare(mission.flight.altitude_m)
             prepared = True
@@ -623,21 +630,26 @@ class _Session:
 
 def _restore_vehicle(vehicle: Any, state: FlightState) -> None:
     """A new bridge connection knows nothing of the flight so far: give it the obstacles the
-    flight has sensed (its gate and ``neighbours_blocked`` use them) and the finds (so a
-    patient's repeats while leaving its cell are not taken for a find next door).
-    Boundary note: ``_record_detection`` is the bridge's private helper; a public
-    ``Vehicle.restore(sensed_blocked, detections)`` would replace this."""
+    flight has sensed (its gate and ``neighbours_blocked`` use them) and the finds (a patient
+    has one cell: its repeats are not taken for a find next door)."""
     import numpy as np
 
     cells = {state.xy(int(c)) for c in np.flatnonzero(state.sensed)}
+    dets = [
+        ((int(f["cell"][0]), int(f["cell"][1])), int(p)) for f in state.finds for p in f["patients"]
+    ]
+    restore = getattr(vehicle, "restore", None)
+    if restore is not None:
+        restore(sensed_blocked=cells, detections=dets)
+        return
+    # a backend without Vehicle.restore (the mavsdk one, for now): its documented state
     sb = getattr(vehicle, "sensed_blocked", None)
     if isinstance(sb, set):
         sb.update(cells)
     rec = getattr(vehicle, "_record_detection", None)
     if rec is not None:
-        for f in state.finds:
-            for p in f["patients"]:
-                rec((int(f["cell"][0]), int(f["cell"][1])), int(p))
+        for cell, p in dets:
+            rec(cell, p)
 
 
 def _trim_torn_tail(path: Path) -> int:
@@ -786,6 +798,8 @@ def resume(opts: FlyOptions) -> FlightResult:
         heartbeat_timeout_s=opts.heartbeat_timeout_s,
         checkpoint_every_s=opts.checkpoint_every_s,
         link_give_up_s=opts.link_give_up_s,
+        signing_key_file=opts.signing_key_file or o.get("signing_key_file"),
+        signing_key_env=opts.signing_key_env or o.get("signing_key_env"),
         stream=opts.stream,
     )
     session = _Session(mission, cfg, state, log_dir, merged, settings)
