@@ -29,8 +29,9 @@ heartbeat, and PX4's setpoint stream).
 Senses for the new cell (``neighbours_blocked`` in action order, ``detections``) are those that
 arrived after the setpoint (the instant mock sends them just before its arrival position, in the
 same datagram); directions that have a sensor but no fresh reading are waited for, up to
-``sense_timeout_s``, asking for them again (MAV_CMD_REQUEST_MESSAGE, every ``keepalive_s``;
-counted as ``sense_requests``) in case the arrival bundle was lost.
+``sense_timeout_s``, asking for them again every ``keepalive_s`` (counted as ``sense_requests``)
+in case the arrival bundle was lost: the instant mock by repeating the setpoint (it re-sends
+senses and position), a moving vehicle by MAV_CMD_REQUEST_MESSAGE.
 ``neighbours_blocked[a]`` is True when the neighbour is off the grid, in the known map, or
 sensed blocked.
 
@@ -782,7 +783,7 @@ class Vehicle:
         if s.settle_s > 0:
             self.wait_quietly(s.settle_s)
         if self.proximity.stale(since):
-            self._wait_senses(since, every)
+            self._wait_senses(since, every, (n, e, d, yaw))
         self.cell = target
         fresh = [self.proximity.stamp[a] >= since for a in range(N_DIRECTIONS)]
         for a in range(N_DIRECTIONS):
@@ -818,18 +819,25 @@ class Vehicle:
             self.keepalive.last_kick = now
             self.link.recv_batch(end - now)
 
-    def _wait_senses(self, since: float, every: float) -> None:
+    def _wait_senses(
+        self, since: float, every: float, setpoint: tuple[float, float, float, float]
+    ) -> None:
         """Wait (at most ``sense_timeout_s``) for directions with a sensor but no reading since
-        ``since``, asking for them every ``every`` s: their arrival bundle may have been lost."""
+        ``since``, asking for them every ``every`` s: their arrival bundle may have been lost.
+        An instant vehicle (the mock) is asked with its setpoint again (it re-sends the arrival
+        bundle, in order); a moving one with MAV_CMD_REQUEST_MESSAGE, not at once (it may be
+        short of the centre, where it reports)."""
+        instant = math.isinf(self.settings.speed_mps)
         end = time.monotonic() + self.settings.sense_timeout_s
-        # a moving vehicle may still be short of the centre, where it reports: not at once
-        first = 0.0 if math.isinf(self.settings.speed_mps) else every
-        next_ask = time.monotonic() + (first if every > 0 else math.inf)
+        next_ask = time.monotonic() + ((0.0 if instant else every) if every > 0 else math.inf)
         while self.proximity.stale(since) and (now := time.monotonic()) < end:
             if now >= next_ask:
-                for mid in sorted(self._sense_kinds):  # DISTANCE_SENSOR, OBSTACLE_DISTANCE
-                    self._request_message(mid)
-                self.sense_requests += bool(self._sense_kinds)
+                if instant:
+                    self.flavour.send_setpoint(*setpoint)
+                else:
+                    for mid in sorted(self._sense_kinds):  # DISTANCE_SENSOR, OBSTACLE_DISTANCE
+                        self._request_message(mid)
+                self.sense_requests += 1
                 next_ask = now + every
             self.keepalive.last_kick = now
             self.link.recv_batch(min(end, next_ask) - now)

@@ -170,3 +170,74 @@ def test_real_time_mock(flavour):
     finally:
         v.close()
         m.stop()
+
+
+def _dropping_link(drop: dict):
+    """A mock link that loses the next ``drop["n"]`` datagrams carrying DISTANCE_SENSOR (an
+    arrival bundle: senses, detection and position together, as a radio loses them)."""
+    from sim.sitl.codec import parse_frames
+    from sim.sitl.server import Link
+
+    class Dropping(Link):
+        def send(self, data, addr, now):
+            if drop["n"] > 0 and any(f.msgid == 132 for f in parse_frames(data)):
+                drop["n"] -= 1
+                drop["dropped"] += 1
+                return
+            super().send(data, addr, now)
+
+    return Dropping
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_lost_arrival_bundle_recovers_fast(flavour):
+    """A lost arrival bundle costs a repeat of the setpoint (the instant mock re-sends it), not
+    an arrival timeout and a sense timeout (0.5 s each here)."""
+    drop = {"n": 0, "dropped": 0}
+    m = MockAutopilot(_map(), GEO, flavour=flavour, instant=True, link_factory=_dropping_link(drop))
+    m.start_in_thread()
+    v = connect_vehicle(m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=FAST)
+    try:
+        v.prepare(20.0)
+        drop["n"] = 1
+        o = v.goto_cell(1, 1)
+        assert drop["dropped"] == 1
+        assert o.moved and o.retries == 0 and o.neighbours_blocked[3]  # (2, 1) seen blocked
+        assert o.elapsed_s < 0.25, o.elapsed_s
+        c = v.counters
+        assert c["setpoint_keepalives"] + c["sense_requests"] + c["stream_setpoints"] >= 1
+    finally:
+        v.close()
+        m.stop()
+
+
+@pytest.mark.xfail(
+    reason="the mock signs a REQUEST_MESSAGE reply (HOME_POSITION) before the COMMAND_ACK it "
+    "sends first (sim/sitl/autopilot.py Autopilot._command): pymavlink drops the reply as an "
+    "old timestamp; fixed in the mock, not the bridge",
+    strict=False,
+)
+def test_signed_flight_counts_no_bad_signatures():
+    """Signing on, nobody attacking: every packet of the flight checks out on both sides (a
+    reply signed before the ACK that precedes it would fail pymavlink's timestamp order)."""
+    import hashlib
+
+    key = hashlib.sha256(b"quake bridge test").digest()
+    m = MockAutopilot(_map(), GEO, flavour="ardupilot", instant=True, signing_key=key)
+    m.start_in_thread()
+    v = connect_vehicle(
+        m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=FAST, signing_key=key
+    )
+    try:
+        v.prepare(20.0)  # asks for HOME_POSITION (MAV_CMD_REQUEST_MESSAGE)
+        for x, y in [(1, 1), (1, 2), (1, 1), (1, 0)]:
+            assert v.goto_cell(x, y).moved
+        v.finish("rtl")
+        sc = v.link.signing_counts
+        assert sc["good"] > 20
+        assert sc["bad"] == 0 and sc["rejected"] == 0 and sc["unsigned_accepted"] == 0, sc
+    finally:
+        v.close()
+        m.stop()
+    c = m.counters
+    assert c.sig_good > 5 and c.sig_bad == c.sig_unsigned == c.sig_replay == c.sig_stale == 0
