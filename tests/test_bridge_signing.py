@@ -85,3 +85,84 @@ def _free():
     p = s.getsockname()[1]
     s.close()
     return p
+
+
+FLY_MISSION = """\
+name: signed-vehicle
+area: {origin: {lat: 36.2025, lon: 36.1606, alt_m: 90}, cell_m: 10, width: 6, height: 4}
+flight: {altitude_m: 15, speed_mps: 50}
+truth:
+  picture: |
+    ....P.
+    .##...
+    ......
+    S.....
+  flavour: ardupilot
+search: {step_budget: 40}
+"""
+
+
+def test_fly_connect_with_signing_key_from_env(tmp_path, monkeypatch, capsys):
+    """``planner fly --connect URL --signing-key-env NAME``: a vehicle that only talks signed
+    (here the mock, keyed on its own) is flown signed; the key is in no log, no option."""
+    from planner.cli import main
+    from planner.mission import parse_mission
+    from sim.sitl.server import MockAutopilot
+
+    secret = "vehicle passphrase for the test"
+    monkeypatch.setenv("QP_TEST_VEHICLE_KEY", secret)
+    m = tmp_path / "m.yaml"
+    m.write_text(FLY_MISSION)
+    mission = parse_mission(FLY_MISSION, source=str(m))
+    mock = MockAutopilot(
+        mission.truth_map(),
+        mission.geo_frame(),
+        flavour="ardupilot",
+        instant=True,
+        signing_key=signing_key_from(secret),  # MAVProxy's sha256(passphrase)
+    )
+    mock.start_in_thread()
+    logs = tmp_path / "flight"
+    try:
+        rc = main(
+            [
+                "fly",
+                "--quiet",
+                "--mission",
+                str(m),
+                "--connect",
+                mock.url,
+                "--arm",
+                "--no-kb",
+                "--log-dir",
+                str(logs),
+                "--signing-key-env",
+                "QP_TEST_VEHICLE_KEY",
+            ]
+        )
+    finally:
+        mock.stop()
+    out = capsys.readouterr().out
+    assert rc == 0
+    import json
+
+    s = json.loads((logs / "summary.json").read_text())
+    assert s["steps"] == 40
+    sg = s["link"]["signing"]
+    assert sg["good"] > 50 and sg["unsigned_accepted"] == 0
+    assert "signing" in out
+    assert mock.counters.sig_good > 20 and mock.counters.sig_unsigned == 0
+    opts = json.loads((logs / "settings.json").read_text())["options"]
+    assert opts["signing_key_env"] == "QP_TEST_VEHICLE_KEY"
+    for f in logs.iterdir():
+        data = f.read_bytes()
+        assert secret.encode() not in data and signing_key_from(secret) not in data, f
+
+
+def test_fly_signing_key_needs_a_vehicle(tmp_path, capsys):
+    from planner.cli import main
+
+    m = tmp_path / "m.yaml"
+    m.write_text(FLY_MISSION)
+    assert main(["fly", "--mission", str(m), "--signing-key-file", str(m)]) != 0
+    assert "--connect" in capsys.readouterr().err
