@@ -4,8 +4,8 @@
 :class:`~bridge.vehicle.Vehicle`:
 
 - **Detect.** Before each step, ``vehicle.link_ok()`` (the vehicle's heartbeat is younger than
-  ``safety.link_timeout_s``); during a step, the bridge's :class:`bridge.errors.LinkLost` (no
-  position report at all through every resend).
+  ``safety.link_timeout_s``); during a step, the bridge's :class:`bridge.errors.LinkLost` (raised
+  as soon as the heartbeat is that old, or no position report at all through every resend).
 - **Ride it out** (:meth:`LinkGuard.ride_out`). Stepping stops. The mission's link-loss action
   (``hold``, ``rtl`` or ``land``) is sent as a fire-and-forget DO_SET_MODE once a second while
   the link is down (an uplink that still works gets it through at once); when the vehicle talks
@@ -38,7 +38,10 @@ from planner.flight.state import FlightState, Move, Outcome, bfs_path
 MAV_CMD_DO_SET_MODE = 176
 # heartbeats come at 1 Hz: a shorter silence is a normal gap between two, not a lost link
 HEARTBEAT_FLOOR_S = 1.5
-LISTEN_S = 0.6  # after a reconnect: long enough for the 2 Hz patient repeat at the cell
+# after a reconnect: long enough for the detector's 2 Hz repeat at the cell. Still needed with
+# the bridge placing detections by reported position: the mock's re-sent arrival bundle (and
+# a real detector between two reports) says nothing until that repeat comes
+LISTEN_S = 0.6
 
 
 class LinkGaveUp(LinkLost):
