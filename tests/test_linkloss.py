@@ -155,7 +155,12 @@ def test_link_loss_mid_step(
     assert link["losses"] == 1 and link["time_without_link_s"] > 1.0
     acts = link["failsafe_actions"]
     assert len(acts) == 1 and acts[0]["action"] == action
-    assert acts[0]["how"] == how
+    if uplink and flavour == "ardupilot":
+        # the once-a-second fire-and-forget RTL may be the first packet through when the cut
+        # ends, ahead of the heartbeat that shows the link back: either way it is taken once
+        assert acts[0]["how"] in (how, "in effect when the link returned")
+    else:
+        assert acts[0]["how"] == how
     assert link["steps_in_flight_applied"] + link["steps_in_flight_resent"] == 1
     if action == "rtl":
         assert link["reposition_cells"] > 0  # flown back from home to where the step began
