@@ -22,7 +22,15 @@
   decision is reused, never re-drawn, so no step is counted twice and the random stream is
   untouched); anywhere else (an RTL took it home, a hold stopped it a cell further), the vehicle
   is flown back to the step's start cell along the shortest known free path (``reposition``
-  records in the decision log, not steps) and the move is sent again.
+  records in the decision log, not steps) and the move is sent again. A cell that refuses on
+  the way is avoided; with no path left, the flight's marks are ignored (they may be stale: a
+  timeout under loss, a late report) and the vehicle's gate forgets them for those cells. If the
+  vehicle still cannot be brought back, the flight is not ended: the step is settled as having
+  taken the vehicle where it is (``resolved: "rebased"``, counted once) and the learner goes on
+  from that cell as a new segment (:class:`~planner.flight.state.FlightState`, "a jump").
+- **Pump while watching.** The bridge reads its socket only when asked, so the heartbeat age
+  is stale unless something pumps: :meth:`LinkGuard.healthy` pumps first, and the loop asks it
+  every ``IDLE_CHECK_S`` during stretches of bumps without traffic too.
 
 The counts go to the flight summary's ``link`` section.
 """
@@ -32,7 +40,9 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from bridge.errors import LinkLost
+import numpy as np
+
+from bridge.errors import BridgeError, LinkLost
 from planner.flight.state import FlightState, Move, Outcome, bfs_path
 
 MAV_CMD_DO_SET_MODE = 176
@@ -42,6 +52,15 @@ HEARTBEAT_FLOOR_S = 1.5
 # the bridge placing detections by reported position: the mock's re-sent arrival bundle (and
 # a real detector between two reports) says nothing until that repeat comes
 LISTEN_S = 0.6
+IDLE_CHECK_S = 0.25  # how often the link is checked while the learner bumps without traffic
+
+
+class RepositionFailed(BridgeError):
+    """The vehicle could not be flown back to the step's start cell."""
+
+    def __init__(self, msg: str, flown: int = 0) -> None:
+        super().__init__(msg)
+        self.flown = flown
 
 
 class LinkGaveUp(LinkLost):
@@ -73,9 +92,26 @@ class LinkGuard:
         self.resolved_resent = 0  # steps in flight that had not (the same move sent again)
         self.repositions = 0  # cells flown to get back to the step's start cell
         self.resumes = 0
+        self.rebased = 0  # steps in flight settled where the vehicle was (no way back)
+        self._checked = time.monotonic()
 
     def healthy(self) -> bool:
+        """Heartbeat younger than the timeout, after reading what has arrived (an idle
+        bridge reads nothing, so the age would only say when we last looked)."""
+        from bridge.errors import BridgeError
+
+        self._checked = time.monotonic()
+        pump = getattr(self.vehicle, "pump", None)
+        if pump is not None:
+            try:
+                pump(0.0)
+            except BridgeError:
+                pass  # a closed link shows as an old heartbeat
         return bool(self.vehicle.last_heartbeat_age_s < self.timeout_s)
+
+    def due(self) -> bool:
+        """Time for an idle check (see ``IDLE_CHECK_S``)."""
+        return time.monotonic() - self._checked >= IDLE_CHECK_S
 
     # -- riding out a loss ----------------------------------------------------------------------
 
@@ -164,6 +200,7 @@ class LinkGuard:
             "steps_in_flight_applied": self.resolved_applied,
             "steps_in_flight_resent": self.resolved_resent,
             "reposition_cells": self.repositions,
+            "rebased": self.rebased,
             "resumes": self.resumes,
         }
         v = self.vehicle
@@ -192,6 +229,7 @@ class LinkGuard:
         self.resolved_applied += int(d.get("steps_in_flight_applied", 0))
         self.resolved_resent += int(d.get("steps_in_flight_resent", 0))
         self.repositions += int(d.get("reposition_cells", 0))
+        self.rebased += int(d.get("rebased", 0))
         self.resumes += int(d.get("resumes", 0))
 
 
@@ -238,18 +276,44 @@ def resolve(
     if guard is not None:
         guard.resolved_resent += 1
     if s_v != state.s:
-        n = reposition(state, vehicle, log, why)
+        try:
+            n = reposition(state, vehicle, log, why)
+        except RepositionFailed as exc:
+            if guard is not None:
+                guard.repositions += exc.flown
+            return _rebase(state, vehicle, move, log, guard, str(exc))
         if guard is not None:
             guard.repositions += n
     return None
 
 
+def _rebase(
+    state: FlightState, vehicle: Any, move: Move, log: Any, guard: LinkGuard | None, why: str
+) -> dict[str, Any]:
+    """No way back: the step in flight took the vehicle where it is (a jump, FlightState)."""
+    cell, nb, dets = sensed(vehicle)
+    if guard is not None:
+        guard.resolved_resent -= 1  # counted above, but it is applied, not sent again
+        guard.rebased += 1
+    if log is not None:
+        log.write({"type": "rebase", "after_step": state.step, "cell": list(cell), "why": why})
+    out = Outcome(cell=cell, moved=cell != state.xy(state.s), blocked=False, detections=dets,
+                  neighbours_blocked=nb)  # fmt: skip
+    rec = state.apply(move, out)
+    rec["resolved"] = "rebased"
+    return rec
+
+
 def reposition(state: FlightState, vehicle: Any, log: Any = None, why: str = "link") -> int:
     """Fly the vehicle back to ``state.s`` along the shortest known free path; these flights
-    are not steps (the learner did not choose them). Returns the cells flown."""
+    are not steps (the learner did not choose them). Cells that refuse are avoided; with no
+    path left the flight's marks are ignored once (see the module docstring). Returns the
+    cells flown; :class:`RepositionFailed` when the vehicle cannot be brought back."""
     from bridge.errors import BridgeError
 
     flown = 0
+    avoid = np.zeros(state.cfg.n_states, dtype=bool)  # refused on the way (this call only)
+    ignore_marks = False
     for _attempt in range(4 * state.cfg.n_states):
         cell, _nb, _d = sensed(vehicle)
         if not state.in_grid(*cell):
@@ -257,18 +321,33 @@ def reposition(state: FlightState, vehicle: Any, log: Any = None, why: str = "li
         here = state.state_of(*cell)
         if here == state.s:
             return flown
-        free = (state.mission_known == 0) & (state.sensed == 0)
+        free = state.mission_known == 0
+        if not ignore_marks:
+            free = free & (state.sensed == 0)
+        free = free & ~avoid
         path = bfs_path(free & (state.visited == 1), state.w, state.h, here, state.s)
         if not path:
             path = bfs_path(free, state.w, state.h, here, state.s)
         if not path:
-            raise BridgeError(
-                f"cannot fly the vehicle from cell {cell} back to cell "
-                f"{state.xy(state.s)}: no known free path"
-            )
+            if ignore_marks:
+                break
+            ignore_marks = True  # marks may be stale: try through them, refusals anew
+            avoid[:] = False
+            continue
         nx, ny = state.xy(path[0])
-        o = vehicle.goto_cell(nx, ny)
-        flown += 1
+        sb = getattr(vehicle, "sensed_blocked", None)
+        if ignore_marks and isinstance(sb, set):
+            sb.discard((nx, ny))  # else the gate refuses the re-test without traffic
+        try:
+            o = vehicle.goto_cell(nx, ny)
+        except LinkLost:
+            raise
+        except BridgeError:
+            continue  # it ended somewhere unexpected: look again where it is
+        if bool(o.moved):
+            flown += 1
+        elif bool(o.blocked):
+            avoid[path[0]] = True
         if log is not None:
             log.write(
                 {
@@ -280,4 +359,6 @@ def reposition(state: FlightState, vehicle: Any, log: Any = None, why: str = "li
                     "moved": bool(o.moved),
                 }
             )
-    raise BridgeError(f"could not fly the vehicle back to cell {state.xy(state.s)}")
+    raise RepositionFailed(
+        f"could not fly the vehicle back to cell {state.xy(state.s)}", flown=flown
+    )

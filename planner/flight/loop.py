@@ -313,9 +313,15 @@ def run_steps(
         pending = None
         if mv is None:
             break
+        if state.cleared:
+            forget_marks(state, vehicle)
         rec = None
         if state.must_bump(mv):
-            out = state.bump_outcome()
+            # no traffic, but the link is still watched (pumped) while the learner bumps
+            if guard is not None and guard.due() and not guard.healthy():
+                rec = _recover(state, vehicle, mv, log, guard, "heartbeat_idle")
+            if rec is None:
+                out = state.bump_outcome()
         else:
             if guard is not None and not guard.healthy():
                 rec = _recover(state, vehicle, mv, log, guard, "heartbeat")
@@ -338,6 +344,16 @@ def run_steps(
             checkpointer.after_step(state, bool(rec["found"]))
         if progress is not None:
             progress.update(state)
+
+
+def forget_marks(state: FlightState, vehicle: Any) -> None:
+    """The state forgot stale marks (``state.cleared``): so does the vehicle's gate, else the
+    re-test it wants is refused without traffic."""
+    sb = getattr(vehicle, "sensed_blocked", None)
+    if isinstance(sb, set):
+        for c in state.cleared:
+            sb.discard(state.xy(c))
+    state.cleared = []
 
 
 def _recover(

@@ -27,6 +27,17 @@ Rules (DESIGN.md, docs/MISSIONS.md):
   bumps and steps home. If no known path exists (a moving obstacle shut it), the BFS may use
   cells not known to be blocked; after ``4 * W * H`` steps home without arriving, the drone gives
   up and the next leg starts where it is.
+- Stale marks (issue 5). A sensed-blocked mark is cleared only by a free reading from next door,
+  so a false one (a timeout under loss, a late proximity report) could wall the drone in for
+  the rest of the flight, bumping without traffic. So a mark is forgotten (and the vehicle's gate
+  told, :attr:`FlightState.cleared`) when every neighbour of the drone's cell is believed blocked
+  and some only by a mark, when no path home exists through unmarked cells, or after the learner
+  has bumped into it ``MARK_PATIENCE`` times without traffic: the next setpoint re-tests the cell
+  (a real obstacle is refused and marked again). The map's ``met`` keeps them.
+- A jump: an outcome more than one cell from where the drone was (a link-loss action took it away
+  and it could not be flown back, :func:`planner.flight.linkloss.resolve`). The step counts once,
+  its detections are finds without reward, and the learner goes on from the vehicle's cell as a
+  new segment (no update across the jump: the learner did not fly it).
 - Detections on the way home are finds (a person found is found) but pay no reward: the learner
   did not choose those steps.
 - The flight's contribution to the knowledge base is its best learner segment (highest
@@ -46,6 +57,7 @@ from sim.grid import DX, DY
 
 SEARCH, RETURN = "search", "return"
 R_PATIENT = 2.0
+MARK_PATIENCE = 20  # no-traffic bumps into one sensed mark before it is re-tested
 
 
 @dataclass
@@ -171,6 +183,9 @@ class FlightState:
         self.sensed = np.zeros(n, dtype=np.uint8)  # blocked as last sensed (dynamic: may clear)
         self.visited = np.zeros(n, dtype=np.uint8)
         self.met = np.zeros(n, dtype=np.uint8)  # ever sensed blocked (for the map)
+        self.mark_bumps = np.zeros(n, dtype=np.uint8)  # no-traffic bumps into a mark
+        self.cleared: list[int] = []  # forgotten marks the vehicle's gate must forget too
+        self.marks_cleared = 0
         self.s = -1
         self.start = -1
         self.phase = SEARCH
@@ -241,6 +256,7 @@ class FlightState:
     def next_move(self) -> Move | None:
         if self.done:
             return None
+        self._unwall()
         if self.phase == RETURN:
             mv = self._return_move()
             if mv is not None:
@@ -275,12 +291,21 @@ class FlightState:
         events: list[str] = []
         if outcome.sent:
             self.setpoints += 1
+        dist = abs(ox - self.xy(s)[0]) + abs(oy - self.xy(s)[1])
+        jump = dist > 1  # the vehicle was taken elsewhere (see the module docstring)
         if s2 != s:
-            self.moves += abs(ox - self.xy(s)[0]) + abs(oy - self.xy(s)[1])
+            self.moves += dist
         else:
             self.bumps += 1
         if outcome.blocked and t_in and s2 == s:
-            self._mark(self.state_of(tx, ty), True)
+            t = self.state_of(tx, ty)
+            if not outcome.sent and self.sensed[t] and not self.mission_known[t]:
+                # the learner keeps running into a mark: worth one setpoint to re-test it
+                self.mark_bumps[t] += 1
+                if self.mark_bumps[t] >= MARK_PATIENCE:
+                    self._forget([t])
+            else:
+                self._mark(t, True)
         if outcome.neighbours_blocked is not None:
             for a, b in enumerate(outcome.neighbours_blocked[:4]):
                 nx, ny = ox + int(DX[a]), oy + int(DY[a])
@@ -295,7 +320,7 @@ class FlightState:
                 self.first_find_step = self.step
         paper = self.cfg.protocol == "paper"
         reward = 0.0
-        if move.phase == SEARCH:
+        if move.phase == SEARCH and not jump:
             # paper: every arrival at a patient pays; mission: a patient pays once
             reward = R_PATIENT if (outcome.detections and s2 != s if paper else new) else 0.0
         if reward or new:
@@ -316,7 +341,12 @@ class FlightState:
             and len(self.found) >= self.cfg.expected_patients
         )
         terminal = False
-        if move.phase == SEARCH:
+        if move.phase == SEARCH and jump:
+            events.append("rebased")
+            self._end_segment()
+            if not all_found:
+                self._start_segment()  # the learner goes on from the vehicle's cell
+        elif move.phase == SEARCH:
             self.learner_steps += 1
             self.leg_step += 1
             terminal = all_found or (self.cfg.protocol == "paper" and reward > 0)
@@ -378,8 +408,46 @@ class FlightState:
 
     def _mark(self, s: int, blocked: bool) -> None:
         self.sensed[s] = 1 if blocked else 0
+        self.mark_bumps[s] = 0
         if blocked:
             self.met[s] = 1
+
+    def _forget(self, cells: list[int]) -> None:
+        """Drop sensed marks that may be stale (see the module docstring)."""
+        for c in cells:
+            self.sensed[c] = 0
+            self.mark_bumps[c] = 0
+        self.cleared.extend(cells)
+        self.marks_cleared += len(cells)
+
+    def neighbours(self, s: int) -> list[bool]:
+        """Believed blocked, action order (off the grid: blocked)."""
+        x, y = self.xy(s)
+        out = []
+        for a in range(4):
+            nx, ny = x + int(DX[a]), y + int(DY[a])
+            out.append(not self.in_grid(nx, ny) or self.blocked(self.state_of(nx, ny)))
+        return out
+
+    def _unwall(self) -> None:
+        """Every neighbour believed blocked, some only by a mark: forget those marks."""
+        x, y = self.xy(self.s)
+        marked: list[int] = []
+        for a in range(4):
+            nx, ny = x + int(DX[a]), y + int(DY[a])
+            if not self.in_grid(nx, ny):
+                continue
+            n = self.state_of(nx, ny)
+            if self.mission_known[n]:
+                continue
+            if not self.sensed[n]:
+                return  # a way out
+            marked.append(n)
+        if not marked:
+            return  # walled in by the mission map itself: nothing to re-test
+        self._forget(marked)
+        if self.senses:
+            self.learner.sense(self.s, self.neighbours(self.s))
 
     def _start_segment(self) -> None:
         self.leg += 1
@@ -421,6 +489,10 @@ class FlightState:
             self.path = []
         if not self.path:
             self.path = self._plan_home()
+            if not self.path and self.sensed.any():
+                # no way home but through marks: they may be stale, re-test them on the way
+                self._forget([int(c) for c in np.flatnonzero(self.sensed)])
+                self.path = self._plan_home()
             if not self.path:
                 return None
         nxt = self.path[0]
@@ -475,6 +547,7 @@ class FlightState:
             "env_return": self.env_return,
             "shaped_return": self.shaped_return,
             "end_reason": self.end_reason,
+            "marks_cleared": self.marks_cleared,
             "start_cell": list(self.xy(self.start)) if self.start >= 0 else None,
             "final_cell": list(self.xy(self.s)) if self.s >= 0 else None,
         }
@@ -523,6 +596,9 @@ class FlightState:
             {k: cp(getattr(self, k).copy() if copy else getattr(self, k)) for k in self._ARRAYS}
         )
         d["found"] = dict(self.found)
+        d["mark_bumps"] = self.mark_bumps.copy() if copy else self.mark_bumps
+        d["marks_cleared"] = self.marks_cleared
+        d["cleared"] = list(self.cleared)
         d["cfg"] = self.cfg.to_dict()
         d["learner"] = self.learner.get_state()
         return d
@@ -533,6 +609,12 @@ class FlightState:
         for k in self._ARRAYS:
             np.copyto(getattr(self, k), np.asarray(d[k], dtype=np.uint8))
         self.found = {int(k): int(v) for k, v in d["found"].items()}
+        if "mark_bumps" in d:
+            np.copyto(self.mark_bumps, np.asarray(d["mark_bumps"], dtype=np.uint8))
+        else:
+            self.mark_bumps[:] = 0
+        self.marks_cleared = int(d.get("marks_cleared", 0))
+        self.cleared = [int(c) for c in d.get("cleared", [])]
         self.learner.set_state(d["learner"])
 
 
