@@ -44,6 +44,7 @@ MOCK_MODES = ("instant", "speed")
 TRACES = ("accumulating", "replacing")
 LINK_LOSS_ACTIONS = ("hold", "rtl", "land")
 END_ACTIONS = ("rtl", "land")
+GCS_FAILSAFES = ("rtl", "land", "hold")  # sitl.gcs_failsafe: the mock's GCS-loss action
 BACKENDS = ("pymavlink", "mavsdk")  # bridge backends (docs/BACKENDS.md)
 # Mirrors planner.learners.LEARNERS + EXPLORERS (docs/INTERFACES.md); they win when importable.
 LEARNER_NAMES = ("sarsa_lambda", "q_learning", "dyna_q", "nstep_sarsa", "explorer")
@@ -184,6 +185,9 @@ class SitlConfig:
     signing_key_file: str | None = None  # resolved path; the key never sits in the mission
     signing_key_env: str | None = None  # or the name of an environment variable holding it
     signing_setup: bool = True  # the mock accepts SETUP_SIGNING (key rotation)
+    # the mock's own GCS-loss failsafe (ArduPilot FS_GCS_ENABLE style): None = off
+    gcs_failsafe: str | None = None
+    gcs_timeout_s: float = 5.0
 
     @property
     def signing(self) -> bool:
@@ -910,8 +914,10 @@ class _Parser:
                 raise g.err("key_file", "is required (or key_env): where the signing key is")
         else:
             s.used.add("signing")
+        gcs = s.choice("gcs_failsafe", "", GCS_FAILSAFES) or None  # absent: off
+        gcs_timeout = s.number("gcs_timeout_s", 5.0, lo=0, hi=3600, lo_open=True)
         s.done()
-        return SitlConfig(faults, battery, key_file, key_env, setup)
+        return SitlConfig(faults, battery, key_file, key_env, setup, gcs, gcs_timeout)
 
     def _settings(self, s: _Section, key: str, cls: Any) -> Any:
         v = s.raw(key)

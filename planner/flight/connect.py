@@ -40,7 +40,8 @@ def bridge_settings(mission: Mission, instant_mock: bool = False) -> Any:
 
 
 def mock_options(mission: Mission) -> dict[str, Any]:
-    """The mission's ``sitl:`` section as MockAutopilot keywords (faults, battery, signing)."""
+    """The mission's ``sitl:`` section as MockAutopilot keywords (faults, battery, signing,
+    GCS-loss failsafe)."""
     x = mission.sitl
     opts: dict[str, Any] = {}
     if x.faults is not None:
@@ -50,6 +51,9 @@ def mock_options(mission: Mission) -> dict[str, Any]:
     if x.signing:
         opts["signing_key"] = x.signing_key(mission.source)
         opts["signing_setup"] = x.signing_setup
+    if x.gcs_failsafe is not None:
+        opts["gcs_failsafe"] = x.gcs_failsafe
+        opts["gcs_timeout_s"] = x.gcs_timeout_s
     return opts
 
 

@@ -592,6 +592,9 @@ class _Session:
                     link=guard.stats(),
                     checkpoint=ckpt.stats(),
                 )
+                if mock is not None:
+                    # the built-in mock's own view: signature checks, faults, failsafes
+                    summary["mock"] = mock.counters.as_dict()
                 if not state.end_reason:
                     summary["end_reason"] = "error"
             vehicle.finish(mission.safety.end_action)
