@@ -14,7 +14,13 @@ import pytest
 from planner.flight.decision_log import DecisionLog, read_decision_log
 from planner.flight.loop import run_steps
 from planner.flight.replay import load_flight, render_png, summarize, verify
-from planner.flight.state import FlightConfig, FlightState, bfs_path, make_flight_learner
+from planner.flight.state import (
+    FlightConfig,
+    FlightState,
+    Outcome,
+    bfs_path,
+    make_flight_learner,
+)
 from sim.kernels import move_obstacles, world_arrays
 from sim.rng import spawn
 from sim.textmap import parse_map
@@ -283,3 +289,87 @@ def test_explorer_flies_and_verifies(gm, tmp_path: Path, strategy: str) -> None:
     assert sorted(cells) == sorted(int(p) for p in gm.patients)
     states, actions, nexts = st.learner.trajectory(st.start, cells)
     assert len(states) > 0 and set(cells) <= set(int(n) for n in nexts)
+
+
+# -- stale marks and jumps (issue 5: a false "blocked" must not wall the drone in) -------------
+
+
+class MarkedVehicle(FakeVehicle):
+    """A FakeVehicle whose gate has ``sensed_blocked`` cells, as the bridge's has, and refuses
+    them without traffic."""
+
+    def __init__(self, m, seed: int = 0) -> None:
+        super().__init__(m, seed)
+        self.sensed_blocked: set[tuple[int, int]] = set()
+
+
+def test_false_marks_walling_the_drone_in_are_retested(gm, tmp_path: Path) -> None:
+    cfg = _cfg(gm, step_budget=300)
+    v = MarkedVehicle(gm)
+    st = FlightState(cfg, make_flight_learner(cfg))
+    x, y = v.sense().cell
+    # every neighbour reported blocked (a stale proximity report): all of them are free in truth
+    st.begin(st.state_of(x, y), [True, True, True, True])
+    around = [(x + dx, y + dy) for dx, dy in ((0, 1), (0, -1), (-1, 0), (1, 0))]
+    v.sensed_blocked.update(c for c in around if 0 <= c[0] < gm.width and 0 <= c[1] < gm.height)
+    log = DecisionLog(tmp_path / "decisions.jsonl")
+    log.header(cfg.to_dict(), [x, y], mission="test", start_neighbours=[True] * 4)
+    (tmp_path / "settings.json").write_text(json.dumps({"flight": cfg.to_dict()}))
+    run_steps(st, v, log)
+    log.close()
+    # before: 300 bumps without a single setpoint
+    assert v.calls > 100 and st.moves > 100
+    assert st.marks_cleared >= 1 and st.summary()["marks_cleared"] == st.marks_cleared
+    assert not (v.sensed_blocked & set(around)), "the vehicle's gate forgot them too"
+    res = verify(load_flight(tmp_path))  # the forgetting is part of the decisions
+    assert res.identical, res.message()
+
+
+def test_a_mark_bumped_into_again_and_again_is_retested(gm) -> None:
+    from planner.flight.state import MARK_PATIENCE, SEARCH, Move
+
+    cfg = _cfg(gm, step_budget=100)
+    st = FlightState(cfg, make_flight_learner(cfg))
+    st.begin(st.state_of(4, 4), [True, False, False, False])  # only "up" marked
+    up = st.state_of(*st.target_of(st.s, 0))
+    assert st.sensed[up] == 1
+    mv = Move(st.step + 1, SEARCH, st.s, 0, st.xy(up), None)
+    for _k in range(MARK_PATIENCE):
+        assert st.must_bump(mv)
+        st.apply(mv, st.bump_outcome())
+        mv = Move(st.step + 1, SEARCH, st.s, 0, st.xy(up), None)
+    assert not st.must_bump(mv) and st.cleared == [up] and st.marks_cleared == 1
+    # a real refusal marks it again, and the count starts over
+    st.cleared = []
+    st.apply(mv, Outcome(st.xy(st.s), False, True, [], [True, False, False, False]))
+    assert st.sensed[up] == 1 and st.mark_bumps[up] == 0
+
+
+def test_no_way_home_but_through_marks_forgets_them(gm) -> None:
+    cfg = _cfg(gm, strategy="breadth_first", leg_steps=1, step_budget=50)
+    st = FlightState(cfg, make_flight_learner(cfg))
+    st.begin(st.state_of(0, 0))
+    from planner.flight.state import RETURN
+
+    st.s, st.phase = st.state_of(3, 0), RETURN
+    st.visited[st.state_of(1, 0)] = st.visited[st.state_of(2, 0)] = 1
+    for c in range(cfg.n_states):  # marks everywhere: no path home without them
+        if c not in (st.s, st.start):
+            st.sensed[c] = 1
+    mv = st.next_move()
+    assert mv is not None and mv.phase == RETURN and st.marks_cleared > 0
+
+
+def test_a_jump_starts_a_new_segment_without_reward(gm) -> None:
+    cfg = _cfg(gm, step_budget=100)
+    st = FlightState(cfg, make_flight_learner(cfg))
+    st.begin(st.state_of(0, 0))
+    mv = st.next_move()
+    legs, ls = st.leg, st.learner_steps
+    p_cell = int(gm.patients[0])
+    far = st.xy(p_cell)
+    rec = st.apply(mv, Outcome(far, True, False, [0], [False] * 4))
+    assert st.s == p_cell and st.step == 1 and "rebased" in rec["events"]
+    assert st.leg == legs + 1 and st.learner_steps == ls  # the learner did not fly it
+    assert rec["reward"] == 0.0 and 0 in st.found  # a person found is found, unpaid
+    assert st.next_move() is not None and st.next_move().s == p_cell

@@ -209,3 +209,135 @@ def test_link_that_stays_down_ends_the_flight_resumably(
     _hdr, snap = load(tmp_path / "down" / CHECKPOINT)
     assert snap["state"]["step"] <= len(steps)  # the resume would re-apply the rest
     assert recs[-1]["type"] == "summary" and recs[-1]["end_reason"] == "error"
+
+
+# -- taking the vehicle back, and watching an idle link (fake vehicles, no MAVLink) ------------
+
+
+class GridVehicle:
+    """An open grid (``walls``: cells it refuses), the bridge's gate on ``sensed_blocked``."""
+
+    def __init__(self, w: int, h: int, cell: tuple[int, int], walls: set = frozenset()) -> None:
+        self.w, self.h, self.cell = w, h, cell
+        self.walls = set(walls)
+        self.sensed_blocked: set[tuple[int, int]] = set()
+        self.calls = 0
+
+    def _nb(self) -> list[bool]:
+        x, y = self.cell
+        return [
+            not (0 <= c[0] < self.w and 0 <= c[1] < self.h) or c in self.walls
+            for c in ((x, y + 1), (x, y - 1), (x - 1, y), (x + 1, y))
+        ]
+
+    def sense(self) -> Any:
+        from types import SimpleNamespace
+
+        return SimpleNamespace(cell=self.cell, neighbours_blocked=self._nb(), detections=[])
+
+    def goto_cell(self, x: int, y: int) -> Any:
+        from types import SimpleNamespace
+
+        self.calls += 1
+        adjacent = abs(x - self.cell[0]) + abs(y - self.cell[1]) == 1
+        ok = adjacent and (x, y) not in self.walls and (x, y) not in self.sensed_blocked
+        sent = (x, y) not in self.sensed_blocked
+        if ok:
+            self.cell = (x, y)
+        return SimpleNamespace(cell=self.cell, moved=ok, blocked=not ok, sent=sent)
+
+
+def _state(w: int = 5, h: int = 5) -> Any:
+    from planner.flight.state import FlightConfig, FlightState, make_flight_learner
+
+    cfg = FlightConfig(width=w, height=h, learner="sarsa_lambda", step_budget=100)
+    return FlightState(cfg, make_flight_learner(cfg))
+
+
+def test_reposition_goes_through_stale_marks() -> None:
+    from planner.flight.linkloss import reposition
+
+    st = _state()
+    st.begin(st.state_of(4, 4))
+    for x in range(5):  # a row of false marks cuts the vehicle (RTL'd home) off the step's cell
+        st.sensed[st.state_of(x, 2)] = 1
+    v = GridVehicle(5, 5, (0, 0))
+    v.sensed_blocked = {(x, 2) for x in range(5)}
+    flown = reposition(st, v)  # before: BridgeError "no known free path"
+    assert v.cell == (4, 4) and flown == 8
+
+
+def test_reposition_avoids_a_cell_that_refuses() -> None:
+    from planner.flight.linkloss import reposition
+
+    st = _state()
+    st.begin(st.state_of(2, 0))
+    v = GridVehicle(5, 5, (2, 4), walls={(2, 1), (2, 2), (1, 2)})  # unknown to the flight
+    assert reposition(st, v) > 0 and v.cell == (2, 0)
+
+
+def test_no_way_back_settles_the_step_where_the_vehicle_is() -> None:
+    from planner.flight.linkloss import LinkGuard, resolve
+
+    st = _state()
+    st.begin(st.state_of(4, 4))
+    mv = st.next_move()
+    # the vehicle sits in a pocket it cannot leave (walls the flight does not know)
+    v = GridVehicle(5, 5, (0, 0), walls={(1, 0), (0, 1)})
+    guard = LinkGuard(v, "rtl", 15.0, 2.0)
+    rec = resolve(st, v, mv, guard=guard)  # before: BridgeError, the flight ended
+    assert rec is not None and rec["resolved"] == "rebased" and "rebased" in rec["events"]
+    assert st.step == 1 and st.xy(st.s) == (0, 0)
+    assert guard.rebased == 1 and guard.resolved_resent == 0
+    assert st.next_move() is not None  # the learner goes on from there
+
+
+class IdleVehicle:
+    """The bridge's heartbeat age only moves when something reads the socket (pump)."""
+
+    def __init__(self) -> None:
+        self.pumps = 0
+        self.stale = True  # a silent link: the first pump finds the heartbeat old
+
+    @property
+    def last_heartbeat_age_s(self) -> float:
+        return 9.0 if self.stale and self.pumps else 0.0
+
+    def pump(self, timeout: float = 0.0) -> int:
+        self.pumps += 1
+        return 0
+
+    def sense(self) -> Any:
+        from types import SimpleNamespace
+
+        return SimpleNamespace(cell=(1, 1), neighbours_blocked=[True] * 4, detections=[])
+
+    def goto_cell(self, x: int, y: int) -> Any:
+        raise AssertionError("walled in by the mission map: no traffic expected")
+
+
+def test_link_is_pumped_and_watched_while_bumping(monkeypatch: pytest.MonkeyPatch) -> None:
+    from planner.flight import linkloss
+    from planner.flight.loop import run_steps
+    from planner.flight.state import FlightConfig, FlightState, make_flight_learner
+
+    monkeypatch.setattr(linkloss, "IDLE_CHECK_S", 0.0)
+    cfg = FlightConfig(
+        width=3, height=3, learner="sarsa_lambda", step_budget=40,
+        known_obstacles=[1, 3, 5, 7],  # the mission map walls the centre in: bumps only
+    )  # fmt: skip
+    st = FlightState(cfg, make_flight_learner(cfg))
+    st.begin(4)
+    v = IdleVehicle()
+    guard = linkloss.LinkGuard(v, "hold", 15.0, 2.0)
+    rides: list[str] = []
+
+    def ride_out(step: int, why: str) -> None:
+        rides.append(why)
+        v.stale = False  # the link is back
+
+    monkeypatch.setattr(guard, "ride_out", ride_out)
+    run_steps(st, v, guard=guard)
+    assert st.step == 40 and st.bumps == 40
+    assert rides == ["heartbeat_idle"], "a loss while idle is seen (and ridden out once)"
+    assert v.pumps > 40
