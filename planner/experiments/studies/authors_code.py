@@ -16,7 +16,12 @@ from planner.experiments.lifelong_study import Group, LifelongStudy
 from planner.experiments.paper_values import SR_IMPACT_NON_SR_BELOW, SR_IMPACT_SR_SARSA
 from planner.experiments.study import Results
 
-SR_ROWS = ("sr_sarsa_lambda_q0vmax", "sr_sarsa_lambda_h001", "sr_sarsa_lambda_code")
+SR_ROWS = (
+    "sr_sarsa_lambda",
+    "sr_sarsa_lambda_q0vmax",
+    "sr_sarsa_lambda_h001",
+    "sr_sarsa_lambda_code",
+)
 
 
 class AuthorsCodeStudy(LifelongStudy):
@@ -24,6 +29,7 @@ class AuthorsCodeStudy(LifelongStudy):
     title = "Side study: the authors' code settings, one change at a time (Figures 5-6)"
     figname = "Side study"
     default_rows = (
+        "sr_sarsa_lambda",  # the reference: the paper's equations as we read them (sr-impact)
         "sr_sarsa_lambda_q0vmax",
         "sarsa_lambda_q0vmax",
         "dyna_q_q0vmax",
@@ -44,8 +50,9 @@ class AuthorsCodeStudy(LifelongStudy):
 
     def notes(self, res: Results) -> str:
         return (
-            "Not a study of the paper. Each row changes one thing against `sr-impact` (same "
-            "seeds, same maps): Q0 = V_max = 20; H x 0.01; or the authors' script settings "
+            "Not a study of the paper. Each row changes one thing against the first (SR "
+            "Sarsa(λ) as in `sr-impact`; same seeds, same maps): Q0 = V_max = 20; H x 0.01; or "
+            "the authors' script settings "
             "(gamma 0.95, alpha 0.1, Q0 = 2, H <= 0.1). The rows' exact settings are in "
             "`settings.json`.\n"
         )
