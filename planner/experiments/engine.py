@@ -105,6 +105,18 @@ def pretrain(dist: EnvDistribution, row: Row, seed: int, size: Size, protocol: s
         if row.use_sr and (i + 1) in snaps:
             snaps[i + 1] = sr_table(kb, row, dist.width, dist.height)
 
+    if row.flyer == "explorer":
+        # The explorer pre-trains as it flies (docs/EXPLORER.md): one search flight per
+        # environment, its finds' shortest paths join D*. The paper's lifelong episodes would
+        # leave D* nearly empty (SR Sarsa(lambda) rarely finds anyone), so its prior with them.
+        # Search flights have no per-episode curves: the row reports its test searches only.
+        from planner.explore_eval import lifelong_explorer
+
+        lifelong_explorer(dist, n, seed=seed, kb=kb, settings=learner_settings(row),
+                          budget=size.budget, progress=snapshot)  # fmt: skip
+        empty = np.zeros((0, size.n_episodes))
+        return {"env_return": empty, "shaped_return": empty, "best_return": np.zeros(0)}, snaps
+
     results = _lifelong(dist, row, seed, size, protocol, n, kb=kb, progress=snapshot)
     return _metrics(results), snaps
 

@@ -25,8 +25,8 @@ class Row:
     # eq. (7) with V_max = R_max / (1 - gamma). The side study scales it down.
     sr_r_max: float | None = None
     # Who flies the test searches (Tables 4-10): None = the row's learner; "explorer" = issue
-    # 8's SR Sarsa(λ) + directed exploration (planner.explore_eval.fly_explorer), pre-trained
-    # like the row's learner.
+    # 8's SR Sarsa(λ) + directed exploration (planner.explore_eval.fly_explorer), pre-trained by
+    # its own search flights (planner.explore_eval.lifelong_explorer, docs/EXPLORER.md).
     flyer: str | None = None
 
 
@@ -49,7 +49,7 @@ ROWS: dict[str, Row] = {
         Row("dyna_q", "Dyna-Q", "dyna_q", False),
         Row("ms_sarsa", "MS Sarsa", "nstep_sarsa", False),
         Row("q_learning", "Q-learning", "q_learning", False),
-        # Issue 8's searching learner: the paper's SR Sarsa(λ) pre-training, explorer flights.
+        # Issue 8's searching learner: explorer pre-training flights and test flights.
         Row(
             "explorer",
             "Explorer (SR Sarsa(λ) + directed exploration)",
