@@ -69,26 +69,22 @@ from planner.learners.loop import (
     MI_STEPS,
 )
 from planner.learners.policy import egreedy
+from planner.learners.sarsa_lambda import sarsa_lambda_update
 from planner.learners.settings import (
     DEC_ACTION,
     DEC_EXPLORED,
     DEC_Q0,
     DEC_TIE,
     DEC_U,
-    IP_REPLACING,
     IP_USE_SR,
     IV_A,
     IV_S,
-    P_ALPHA,
-    P_CUTOFF,
     P_EPS,
-    P_GAMMA,
-    P_LAM,
     SARSA_LAMBDA,
     LearnerSettings,
 )
 from planner.learners.state import STATE_FIELDS, LearnerState, new_state
-from planner.learners.traces import trace_decay, trace_reset, trace_sweep, trace_visit
+from planner.learners.traces import trace_reset
 from planner.sr import sr_value
 from sim.kernels import (
     EV_FOUND,
@@ -495,7 +491,6 @@ def ex_step(st, ex, r: float, s2: int, terminal: bool, learn: bool) -> tuple[int
     :mod:`planner.learners.sarsa_lambda` with ``a'`` from :func:`ex_choose`. Returns
     ``(a', shaped reward)``, ``a' = -1`` when terminal."""
     p = st.p
-    q = st.q
     s = st.iv[IV_S]
     a = st.iv[IV_A]
     _arrive(ex, s, a, s2)
@@ -506,25 +501,11 @@ def ex_step(st, ex, r: float, s2: int, terminal: bool, learn: bool) -> tuple[int
         eps = p[P_EPS] if learn else 0.0
     else:
         eps = ex.xp[XP_EPS] if learn else 0.0
-    if terminal:
-        a2 = -1
-        target = rn
-    else:
-        a2 = ex_choose(st, ex, s2, eps)
-        target = rn + p[P_GAMMA] * q[s2 * 4 + a2]
-    if learn:
-        sa = s * 4 + a
-        delta = target - q[sa]
-        cutoff = p[P_CUTOFF]
-        trace_visit(sa, st.tr_sa, st.tr_e, st.tr_pos, st.iv, st.fv, st.ip[IP_REPLACING] != 0,
-                    cutoff)  # fmt: skip
-        if delta != 0.0:
-            trace_sweep(q, p[P_ALPHA] * delta, st.tr_sa, st.tr_e, st.tr_pos, st.iv, st.fv, cutoff)
-        trace_decay(p[P_GAMMA] * p[P_LAM], st.tr_sa, st.tr_e, st.tr_pos, st.iv, st.fv, cutoff)
+    a2 = -1 if terminal else ex_choose(st, ex, s2, eps)
+    sarsa_lambda_update(st.q, p, st.ip, st.iv, st.fv, st.tr_sa, st.tr_e, st.tr_pos, rn, s2, a2,
+                        terminal, learn)  # fmt: skip
     ex.xi[XI_FRESH] = 0
     ex.xi[XI_T] += 1  # steps taken: the time stamp of the senses that come next
-    st.iv[IV_S] = s2
-    st.iv[IV_A] = a2
     return a2, rn
 
 

@@ -43,22 +43,21 @@ from planner.learners.traces import trace_decay, trace_sweep, trace_visit
 
 
 @kernel
-def sarsa_lambda_step(
-    q: np.ndarray, rng: np.ndarray, p: np.ndarray, ip: np.ndarray, iv: np.ndarray,
-    fv: np.ndarray, dec: np.ndarray, tr_sa: np.ndarray, tr_e: np.ndarray, tr_pos: np.ndarray,
-    r: float, s2: int, terminal: bool, learn: bool,
-) -> int:  # fmt: skip
-    """One Sarsa(lambda) transition from the current ``(s, a)`` in ``iv``; returns ``a'`` (-1 if
-    terminal)."""
+def sarsa_lambda_update(
+    q: np.ndarray, p: np.ndarray, ip: np.ndarray, iv: np.ndarray, fv: np.ndarray,
+    tr_sa: np.ndarray, tr_e: np.ndarray, tr_pos: np.ndarray,
+    r: float, s2: int, a2: int, terminal: bool, learn: bool,
+) -> None:  # fmt: skip
+    """The update of one transition from the current ``(s, a)`` in ``iv`` to ``(s2, a2)``, the
+    next action already chosen (``a2`` ignored if terminal), then ``iv`` moves to ``(s2, a2)``.
+    Apart from the step so the explorer, which picks ``a'`` its own way, shares it."""
     s = iv[IV_S]
     a = iv[IV_A]
-    if terminal:
-        a2 = np.int64(-1)
-        target = r
-    else:
-        a2 = egreedy(q, s2, p[P_EPS] if learn else 0.0, rng, dec)
-        target = r + p[P_GAMMA] * q[s2 * 4 + a2]
     if learn:
+        if terminal:
+            target = r
+        else:
+            target = r + p[P_GAMMA] * q[s2 * 4 + a2]
         sa = s * 4 + a
         delta = target - q[sa]
         cutoff = p[P_CUTOFF]
@@ -68,4 +67,19 @@ def sarsa_lambda_step(
         trace_decay(p[P_GAMMA] * p[P_LAM], tr_sa, tr_e, tr_pos, iv, fv, cutoff)
     iv[IV_S] = s2
     iv[IV_A] = a2
+
+
+@kernel
+def sarsa_lambda_step(
+    q: np.ndarray, rng: np.ndarray, p: np.ndarray, ip: np.ndarray, iv: np.ndarray,
+    fv: np.ndarray, dec: np.ndarray, tr_sa: np.ndarray, tr_e: np.ndarray, tr_pos: np.ndarray,
+    r: float, s2: int, terminal: bool, learn: bool,
+) -> int:  # fmt: skip
+    """One Sarsa(lambda) transition from the current ``(s, a)`` in ``iv``; returns ``a'`` (-1 if
+    terminal)."""
+    if terminal:
+        a2 = np.int64(-1)
+    else:
+        a2 = egreedy(q, s2, p[P_EPS] if learn else 0.0, rng, dec)
+    sarsa_lambda_update(q, p, ip, iv, fv, tr_sa, tr_e, tr_pos, r, s2, a2, terminal, learn)
     return a2
