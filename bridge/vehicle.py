@@ -17,8 +17,8 @@ heartbeat, and PX4's setpoint stream).
    setpoint is sent again, up to ``max_retries`` times (counted). Flavours without a setpoint
    stream (ArduPilot) also repeat the setpoint every ``keepalive_s`` meanwhile (counted as
    ``setpoint_keepalives``): a lost setpoint or arrival costs that, not a whole timeout. A
-   vehicle heartbeat older than ``safety.link_timeout_s`` (at least 1.5 s) raises ``LinkLost``
-   at once, between resends;
+   vehicle silent for ``safety.link_timeout_s`` (at least 1.5 s: no heartbeat, no telemetry)
+   raises ``LinkLost`` at once, between resends;
 3. a STATUSTEXT "target blocked" from the vehicle (the mock's refusal, MAVLink conventions) ends
    the step as a bump with traffic, and the target joins the sensed-blocked cells;
 4. after the retries: if the vehicle is nearest the target it counts as arrived, if it is still
@@ -223,6 +223,7 @@ class Vehicle:
         self.local_offset: tuple[float, float] = (0.0, 0.0)
         self.local_offset_source: str | None = None
         self._pos_count = 0
+        self._last_rx = time.monotonic()  # the latest packet of any kind from the vehicle
         self._pos_time = 0.0  # receive time (batch) of the latest position
         self._raw_local: tuple[float, float, float] | None = None  # as the vehicle sent it
         self.yaw_rad: float | None = None
@@ -329,6 +330,7 @@ class Vehicle:
         if msg.get_srcSystem() != self.sysid:
             self.ignored_msgs += 1  # another vehicle or a GCS on the same link
             return
+        self._last_rx = self.link.batch_time
         t = msg.get_type()
         h = self._dispatch.get(t)
         if h is None:
@@ -725,14 +727,17 @@ class Vehicle:
                 refused = True
                 break
             now = time.monotonic()
-            hb_stale = self.link.last_vehicle_heartbeat + lost_after
+            # silent (no heartbeat, no telemetry) that long: the link is gone, say so now, not
+            # after every resend (the flight rides it out). A lossy link that still carries
+            # telemetry is left to the flight's heartbeat watch between steps
+            heard = max(self.link.last_vehicle_heartbeat, self._last_rx)
+            hb_stale = heard + lost_after
             if now >= hb_stale:
-                # the link is gone: say so now, not after every resend (the flight rides it out)
                 self.link_lost_in_step += 1
                 raise LinkLost(
                     f"no heartbeat from the vehicle on {self.link.url} for "
-                    f"{now - self.link.last_vehicle_heartbeat:.1f} s while flying to cell "
-                    f"{target}"
+                    f"{now - self.link.last_vehicle_heartbeat:.1f} s (nothing else either) "
+                    f"while flying to cell {target}"
                 )
             if now >= deadline:
                 if retries >= s.max_retries:

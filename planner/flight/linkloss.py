@@ -5,7 +5,8 @@
 
 - **Detect.** Before each step, ``vehicle.link_ok()`` (the vehicle's heartbeat is younger than
   ``safety.link_timeout_s``); during a step, the bridge's :class:`bridge.errors.LinkLost` (raised
-  as soon as the heartbeat is that old, or no position report at all through every resend).
+  as soon as the vehicle is silent that long, or no position report at all through every
+  resend).
 - **Ride it out** (:meth:`LinkGuard.ride_out`). Stepping stops. The mission's link-loss action
   (``hold``, ``rtl`` or ``land``) is sent as a fire-and-forget DO_SET_MODE once a second while
   the link is down (an uplink that still works gets it through at once); when the vehicle talks
