@@ -57,17 +57,7 @@ import numpy as np
 from numba import njit
 
 from planner.baselines._kernels import sense as sense_neighbours
-from planner.learners.loop import (
-    BI_EPISODE,
-    BI_LENGTH,
-    BI_RETURN,
-    MF_ENV_RETURN,
-    MF_SHAPED_RETURN,
-    MI_BEFORE,
-    MI_FIRST_FIND,
-    MI_PATIENTS,
-    MI_STEPS,
-)
+from planner.learners.loop import count_patient, record_episode
 from planner.learners.policy import egreedy
 from planner.learners.sarsa_lambda import sarsa_lambda_update
 from planner.learners.settings import (
@@ -651,11 +641,7 @@ def run_explorer_episodes(
                 last_reward = t
                 if first < 0:
                     first = t
-                pid = patient_of[s2]
-                if seen[pid] == 0:
-                    seen[pid] = 1
-                    found_any[pid] = 1
-                    n_found += 1
+                n_found += count_patient(patient_of[s2], seen, found_any)
             if ev & EV_TERMINATED:
                 break
             if ev & EV_SEGMENT_END:
@@ -666,22 +652,8 @@ def run_explorer_episodes(
             else:
                 s = s2
                 a = a2
-        mf[ep, MF_ENV_RETURN] = env_ret
-        mf[ep, MF_SHAPED_RETURN] = shaped
-        mi[ep, MI_STEPS] = t
-        mi[ep, MI_FIRST_FIND] = first
-        mi[ep, MI_PATIENTS] = n_found
-        mi[ep, MI_BEFORE] = spent
-        if env_ret > best_info[BI_RETURN] or (
-            env_ret == best_info[BI_RETURN] and last_reward < best_info[BI_LENGTH]
-        ):
-            best_info[BI_RETURN] = env_ret
-            best_info[BI_LENGTH] = last_reward
-            best_info[BI_EPISODE] = ep
-            for k in range(last_reward):
-                best[0, k] = cur[0, k]
-                best[1, k] = cur[1, k]
-                best[2, k] = cur[2, k]
+        record_episode(ep, env_ret, shaped, t, first, n_found, spent, last_reward, mf, mi, cur,
+                       best, best_info)  # fmt: skip
         spent += t
     return n_episodes
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.learners.dispatch import begin, step
-from planner.learners.jit import loop_kernel
+from planner.learners.jit import helper, loop_kernel
 from sim.kernels import EV_FOUND, EV_SEGMENT_END, EV_TERMINATED, env_step, move_obstacles
 
 # columns of the metric arrays
@@ -27,6 +27,44 @@ MF_ENV_RETURN, MF_SHAPED_RETURN = 0, 1
 MI_STEPS, MI_FIRST_FIND, MI_PATIENTS, MI_BEFORE = 0, 1, 2, 3
 # best_info
 BI_RETURN, BI_LENGTH, BI_EPISODE = 0, 1, 2
+
+
+# The per-episode bookkeeping, shared with the explorer's own loop
+# (planner.learners.explorer.run_explorer_episodes) so both write the same metrics.
+@helper
+def count_patient(pid: int, seen: np.ndarray, found_any: np.ndarray) -> int:
+    """Mark patient ``pid`` found this episode and ever; 1 if it is new this episode."""
+    if seen[pid] == 0:
+        seen[pid] = 1
+        found_any[pid] = 1
+        return 1
+    return 0
+
+
+@helper
+def record_episode(
+    ep: int, env_ret: float, shaped: float, t: int, first: int, n_found: int, spent: int,
+    last_reward: int, mf: np.ndarray, mi: np.ndarray, cur: np.ndarray, best: np.ndarray,
+    best_info: np.ndarray,
+) -> None:  # fmt: skip
+    """Write episode ``ep``'s metrics; keep its trajectory if it is the best so far (highest
+    environment return, ties to the shorter)."""
+    mf[ep, MF_ENV_RETURN] = env_ret
+    mf[ep, MF_SHAPED_RETURN] = shaped
+    mi[ep, MI_STEPS] = t
+    mi[ep, MI_FIRST_FIND] = first
+    mi[ep, MI_PATIENTS] = n_found
+    mi[ep, MI_BEFORE] = spent
+    if env_ret > best_info[BI_RETURN] or (
+        env_ret == best_info[BI_RETURN] and last_reward < best_info[BI_LENGTH]
+    ):
+        best_info[BI_RETURN] = env_ret
+        best_info[BI_LENGTH] = last_reward
+        best_info[BI_EPISODE] = ep
+        for k in range(last_reward):
+            best[0, k] = cur[0, k]
+            best[1, k] = cur[1, k]
+            best[2, k] = cur[2, k]
 
 
 @loop_kernel
@@ -101,11 +139,7 @@ def run_episodes(
                 last_reward = t
                 if first < 0:
                     first = t
-                pid = patient_of[s2]
-                if seen[pid] == 0:
-                    seen[pid] = 1
-                    found_any[pid] = 1
-                    n_found += 1
+                n_found += count_patient(patient_of[s2], seen, found_any)
             if ev & EV_TERMINATED:
                 break
             if ev & EV_SEGMENT_END:
@@ -115,22 +149,8 @@ def run_episodes(
             else:
                 s = s2
                 a = a2
-        mf[ep, MF_ENV_RETURN] = env_ret
-        mf[ep, MF_SHAPED_RETURN] = shaped
-        mi[ep, MI_STEPS] = t
-        mi[ep, MI_FIRST_FIND] = first
-        mi[ep, MI_PATIENTS] = n_found
-        mi[ep, MI_BEFORE] = spent
-        if env_ret > best_info[BI_RETURN] or (
-            env_ret == best_info[BI_RETURN] and last_reward < best_info[BI_LENGTH]
-        ):
-            best_info[BI_RETURN] = env_ret
-            best_info[BI_LENGTH] = last_reward
-            best_info[BI_EPISODE] = ep
-            for k in range(last_reward):
-                best[0, k] = cur[0, k]
-                best[1, k] = cur[1, k]
-                best[2, k] = cur[2, k]
+        record_episode(ep, env_ret, shaped, t, first, n_found, spent, last_reward, mf, mi, cur,
+                       best, best_info)  # fmt: skip
         spent += t
         ep += 1
     return ep
