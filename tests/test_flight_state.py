@@ -373,3 +373,22 @@ def test_a_jump_starts_a_new_segment_without_reward(gm) -> None:
     assert st.leg == legs + 1 and st.learner_steps == ls  # the learner did not fly it
     assert rec["reward"] == 0.0 and 0 in st.found  # a person found is found, unpaid
     assert st.next_move() is not None and st.next_move().s == p_cell
+
+
+def test_no_progress_again_and_again_marks_the_target(gm) -> None:
+    from planner.flight.loop import forget_marks
+    from planner.flight.state import SEARCH, STUCK_LIMIT, Move
+
+    cfg = _cfg(gm, step_budget=100)
+    st = FlightState(cfg, make_flight_learner(cfg))
+    st.begin(st.state_of(4, 4), [False] * 4)
+    up = st.state_of(*st.target_of(st.s, 0))
+    stuck = Outcome(st.xy(st.s), False, False, [], [False] * 4)  # a timeout: no obstacle
+    st.apply(Move(1, SEARCH, st.s, 0, st.xy(up), None), stuck)
+    assert st.sensed[up] == 0, "one timeout under loss marks nothing"
+    for k in range(2, STUCK_LIMIT + 1):
+        st.apply(Move(k, SEARCH, st.s, 0, st.xy(up), None), stuck)
+    assert st.sensed[up] == 1 and st.marked == [up]
+    v = MarkedVehicle(gm)
+    forget_marks(st, v)
+    assert v.sensed_blocked == {st.xy(up)} and st.marked == []

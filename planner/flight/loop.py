@@ -313,7 +313,7 @@ def run_steps(
         pending = None
         if mv is None:
             break
-        if state.cleared:
+        if state.cleared or state.marked:
             forget_marks(state, vehicle)
         rec = None
         if state.must_bump(mv):
@@ -347,13 +347,17 @@ def run_steps(
 
 
 def forget_marks(state: FlightState, vehicle: Any) -> None:
-    """The state forgot stale marks (``state.cleared``): so does the vehicle's gate, else the
-    re-test it wants is refused without traffic."""
+    """The state forgot stale marks (``state.cleared``) or marked a cell that never let the
+    vehicle in (``state.marked``): so does the vehicle's gate, else the re-test is refused
+    without traffic, or the next outcome's neighbours clear the mark again."""
     sb = getattr(vehicle, "sensed_blocked", None)
     if isinstance(sb, set):
         for c in state.cleared:
             sb.discard(state.xy(c))
+        for c in state.marked:
+            sb.add(state.xy(c))
     state.cleared = []
+    state.marked = []
 
 
 def _recover(

@@ -32,8 +32,12 @@ Rules (DESIGN.md, docs/MISSIONS.md):
   the rest of the flight, bumping without traffic. So a mark is forgotten (and the vehicle's gate
   told, :attr:`FlightState.cleared`) when every neighbour of the drone's cell is believed blocked
   and some only by a mark, when no path home exists through unmarked cells, or after the learner
-  has bumped into it ``MARK_PATIENCE`` times without traffic: the next setpoint re-tests the cell
-  (a real obstacle is refused and marked again). The map's ``met`` keeps them.
+  has bumped into it ``MARK_PATIENCE`` times without traffic (doubling each time the re-test
+  finds it blocked again): the next setpoint re-tests the cell (a real obstacle is refused and
+  marked again). The map's ``met`` keeps them. The other way round, one "no progress" (a
+  timeout under loss) marks nothing, but ``STUCK_LIMIT`` of them in a row at the same target
+  mark it (a refusal whose report was lost: the mock, like an autopilot, does not repeat it),
+  and the vehicle's gate is told (:attr:`FlightState.marked`).
 - A jump: an outcome more than one cell from where the drone was (a link-loss action took it away
   and it could not be flown back, :func:`planner.flight.linkloss.resolve`). The step counts once,
   its detections are finds without reward, and the learner goes on from the vehicle's cell as a
@@ -58,6 +62,7 @@ from sim.grid import DX, DY
 SEARCH, RETURN = "search", "return"
 R_PATIENT = 2.0
 MARK_PATIENCE = 20  # no-traffic bumps into one sensed mark before it is re-tested
+STUCK_LIMIT = 3  # "no progress" outcomes in a row at one target before it is marked
 
 
 @dataclass
@@ -183,9 +188,12 @@ class FlightState:
         self.sensed = np.zeros(n, dtype=np.uint8)  # blocked as last sensed (dynamic: may clear)
         self.visited = np.zeros(n, dtype=np.uint8)
         self.met = np.zeros(n, dtype=np.uint8)  # ever sensed blocked (for the map)
-        self.mark_bumps = np.zeros(n, dtype=np.uint8)  # no-traffic bumps into a mark
+        self.mark_bumps = np.zeros(n, dtype=np.uint16)  # no-traffic bumps into a mark
+        self.mark_retests = np.zeros(n, dtype=np.uint8)  # re-tests that found it blocked
         self.cleared: list[int] = []  # forgotten marks the vehicle's gate must forget too
+        self.marked: list[int] = []  # marks from repeated no progress, for the vehicle's gate
         self.marks_cleared = 0
+        self.stuck = (-1, 0)  # (target, "no progress" outcomes in a row there)
         self.s = -1
         self.start = -1
         self.phase = SEARCH
@@ -302,7 +310,8 @@ class FlightState:
             if not outcome.sent and self.sensed[t] and not self.mission_known[t]:
                 # the learner keeps running into a mark: worth one setpoint to re-test it
                 self.mark_bumps[t] += 1
-                if self.mark_bumps[t] >= MARK_PATIENCE:
+                if self.mark_bumps[t] >= MARK_PATIENCE << min(int(self.mark_retests[t]), 6):
+                    self.mark_retests[t] = min(int(self.mark_retests[t]) + 1, 255)
                     self._forget([t])
             else:
                 self._mark(t, True)
@@ -311,6 +320,16 @@ class FlightState:
                 nx, ny = ox + int(DX[a]), oy + int(DY[a])
                 if self.in_grid(nx, ny):
                     self._mark(self.state_of(nx, ny), bool(b))
+        if outcome.sent and t_in and s2 == s and not outcome.blocked and not outcome.moved:
+            t = self.state_of(tx, ty)
+            n_stuck = self.stuck[1] + 1 if self.stuck[0] == t else 1
+            self.stuck = (t, n_stuck)
+            if n_stuck >= STUCK_LIMIT:
+                self._mark(t, True)
+                self.marked.append(t)
+                self.stuck = (-1, 0)
+        else:
+            self.stuck = (-1, 0)
         self.visited[s2] = 1
         self.sensed[s2] = 0  # we are in it, so it is free now
         new = [p for p in outcome.detections if p not in self.found]
@@ -418,6 +437,7 @@ class FlightState:
             self.sensed[c] = 0
             self.mark_bumps[c] = 0
         self.cleared.extend(cells)
+        self.marked = [c for c in self.marked if c not in cells]
         self.marks_cleared += len(cells)
 
     def neighbours(self, s: int) -> list[bool]:
@@ -597,8 +617,11 @@ class FlightState:
         )
         d["found"] = dict(self.found)
         d["mark_bumps"] = self.mark_bumps.copy() if copy else self.mark_bumps
+        d["mark_retests"] = self.mark_retests.copy() if copy else self.mark_retests
         d["marks_cleared"] = self.marks_cleared
         d["cleared"] = list(self.cleared)
+        d["marked"] = list(self.marked)
+        d["stuck"] = list(self.stuck)
         d["cfg"] = self.cfg.to_dict()
         d["learner"] = self.learner.get_state()
         return d
@@ -609,12 +632,17 @@ class FlightState:
         for k in self._ARRAYS:
             np.copyto(getattr(self, k), np.asarray(d[k], dtype=np.uint8))
         self.found = {int(k): int(v) for k, v in d["found"].items()}
-        if "mark_bumps" in d:
-            np.copyto(self.mark_bumps, np.asarray(d["mark_bumps"], dtype=np.uint8))
-        else:
-            self.mark_bumps[:] = 0
+        for k in ("mark_bumps", "mark_retests"):  # absent from older checkpoints
+            a = getattr(self, k)
+            if k in d:
+                np.copyto(a, np.asarray(d[k], dtype=a.dtype))
+            else:
+                a[:] = 0
         self.marks_cleared = int(d.get("marks_cleared", 0))
         self.cleared = [int(c) for c in d.get("cleared", [])]
+        self.marked = [int(c) for c in d.get("marked", [])]
+        st = d.get("stuck") or (-1, 0)
+        self.stuck = (int(st[0]), int(st[1]))
         self.learner.set_state(d["learner"])
 
 
