@@ -87,7 +87,7 @@ def _load_dir(d: Path) -> FlightLog:
             fl.steps.append(rec)
         elif t == "summary":
             fl.summary = rec
-        elif t in ("link_lost", "link_back", "reposition", "resume"):
+        elif t in ("link_lost", "link_back", "reposition", "rebase", "resume"):
             fl.events.append(rec)  # issue 5: not steps, never re-run by --verify
     if fl.summary is None and (d / SUMMARY).exists():
         try:
