@@ -56,6 +56,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+# the grid neighbour and the senses' fold are the classical searchers' (one grid convention)
+from planner.baselines._kernels import _nb, fold_observation
 from planner.baselines._kernels import sense as sense_neighbours
 from planner.learners.loop import count_patient, record_episode
 from planner.learners.policy import egreedy
@@ -233,29 +235,15 @@ def people_prior(
 # --------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True, inline="always")
-def _nb(c: int, a: int, w: int, h: int) -> int:
-    x = c % w + _DX[a]
-    y = c // w + _DY[a]
-    if x < 0 or x >= w or y < 0 or y >= h:
-        return -1
-    return y * w + x
-
-
 @njit(cache=True)
 def ex_sense(ex, s: int, nb_blocked: np.ndarray) -> None:
     """Fold the senses in cell ``s`` (UP DOWN LEFT RIGHT, 1 = blocked) into the known map."""
     w, h, t = ex.xi[XI_W], ex.xi[XI_H], ex.xi[XI_T]
-    ex.known[s] = 0
-    ex.last_seen[s] = t
-    ex.visits[s] += 1
-    for a in range(4):
+    fold_observation(ex.known, ex.last_seen, ex.visits, s, nb_blocked, t, w, h)
+    for a in range(4):  # and what the searchers do not keep: cells ever seen blocked
         n = _nb(s, a, w, h)
-        if n >= 0:
-            ex.known[n] = 1 if nb_blocked[a] else 0
-            ex.last_seen[n] = t
-            if nb_blocked[a]:
-                ex.ever_blocked[n] = 1
+        if n >= 0 and nb_blocked[a]:
+            ex.ever_blocked[n] = 1
     ex.xi[XI_FRESH] = 1
 
 
