@@ -17,6 +17,8 @@ import pytest
 
 pytest.importorskip("mavsdk")
 
+from helpers import TEST_PICTURE, TEST_PICTURE_YAML  # noqa: E402
+
 from bridge.errors import BridgeError, LinkLost  # noqa: E402
 from bridge.geo import GeoFrame  # noqa: E402
 from bridge.safety import SafetyLimits  # noqa: E402
@@ -30,7 +32,8 @@ BACKENDS = ["pymavlink", "mavsdk"]
 # the instant mock takes OFFBOARD after one setpoint: a short PX4 pre-stream keeps tests fast
 FAST: dict[str, Any] = {"px4_prestream_s": 0.2}
 
-MISSION = """\
+MISSION = (
+    """\
 name: backends
 area:
   origin: {{lat: 36.2025, lon: 36.1606, alt_m: 90}}
@@ -39,21 +42,18 @@ area:
   height: 6
 flight: {{altitude_m: 15, speed_mps: 5, backend: {backend}}}
 truth:
-  picture: |
-    ......P.
-    .##.###.
-    ...P....
-    .#.###.#
-    S.......
-    SS...#..
+"""
+    + TEST_PICTURE_YAML
+    + """\
   flavour: px4
 learner: {{seed: 3, epsilon: 0.2}}
 search: {{step_budget: 1200, strategy: depth_first, leg_steps: 60}}
 safety: {{max_alt_m: 60}}
 """
+)
 
 # the same picture for direct bridge tests: start (0, 0), obstacle (1, 2) north of (1, 1)
-PICTURE = "......P.\n.##.###.\n...P....\n.#.###.#\nS.......\nSS...#..\n"
+PICTURE = TEST_PICTURE
 
 
 def _connect(backend: str) -> Any:

@@ -6,17 +6,17 @@ from __future__ import annotations
 
 import json
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from helpers import TEST_PICTURE_YAML, mavlogdump
 
 from planner.cli import main
 from planner.flight.decision_log import read_decision_log
 from planner.knowledge import KnowledgeBase
 
-MISSION = """\
+MISSION = (
+    """\
 name: e2e
 area:
   origin: {{lat: 36.2025, lon: 36.1606, alt_m: 90}}
@@ -25,19 +25,16 @@ area:
   height: 6
 flight: {{altitude_m: 15, speed_mps: 5}}
 truth:
-  picture: |
-    ......P.
-    .##.###.
-    ...P....
-    .#.###.#
-    S.......
-    SS...#..
+"""
+    + TEST_PICTURE_YAML
+    + """\
   flavour: {flavour}
 learner: {{name: sarsa_lambda, seed: 3, epsilon: 0.2}}  # the default is the explorer
 knowledge_base: kb.npz
 search: {{step_budget: {budget}, strategy: {strategy}, leg_steps: 60}}
 safety: {{max_alt_m: 60}}
 """
+)
 
 
 def write_mission(
@@ -83,16 +80,9 @@ def test_fly_mock(tmp_path: Path, capsys: pytest.CaptureFixture[str], flavour: s
     assert settings["flavour"] == flavour
 
     # the tlog has both directions and mavlogdump.py reads it
-    dump = subprocess.run(
-        [
-            sys.executable,
-            str(Path(sys.executable).parent / "mavlogdump.py"),
-            "--types",
-            "HEARTBEAT,SET_POSITION_TARGET_LOCAL_NED,SET_POSITION_TARGET_GLOBAL_INT,NAMED_VALUE_INT",
-            str(logs / "flight.tlog"),
-        ],
-        capture_output=True,
-        text=True,
+    dump = mavlogdump(
+        logs / "flight.tlog",
+        "HEARTBEAT,SET_POSITION_TARGET_LOCAL_NED,SET_POSITION_TARGET_GLOBAL_INT,NAMED_VALUE_INT",
         timeout=60,
     )
     assert dump.returncode == 0, dump.stderr

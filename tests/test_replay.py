@@ -10,10 +10,12 @@ import threading
 from pathlib import Path
 
 import pytest
+from helpers import TEST_PICTURE_YAML
 
 from planner.cli import main
 
-MISSION = """\
+MISSION = (
+    """\
 name: replay
 area:
   origin: {lat: 36.2025, lon: 36.1606, alt_m: 90}
@@ -21,18 +23,15 @@ area:
   width: 8
   height: 6
 truth:
-  picture: |
-    ......P.
-    .##.###.
-    ...P....
-    .#.###.#
-    S.......
-    SS...#..
+"""
+    + TEST_PICTURE_YAML
+    + """\
 learner: {name: sarsa_lambda, seed: 11, epsilon: 0.2}  # the default is the explorer
 knowledge_base: kb.npz
 search: {step_budget: 400, strategy: breadth_first, leg_steps: 50}
 safety: {max_alt_m: 60}
 """
+)
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TEST_PICTURE_YAML, mavlogdump
 
 from planner.cli import main
 from planner.errors import UserError
@@ -26,7 +27,8 @@ from planner.flight import checkpoint as ck
 from planner.flight.decision_log import read_decision_log
 from planner.flight.replay import load_flight, verify
 
-MISSION = """\
+MISSION = (
+    """\
 name: resume
 area:
   origin: {lat: 36.2025, lon: 36.1606, alt_m: 90}
@@ -35,18 +37,15 @@ area:
   height: 6
 flight: {altitude_m: 15, speed_mps: 5}
 truth:
-  picture: |
-    ......P.
-    .##.###.
-    ...P....
-    .#.###.#
-    S.......
-    SS...#..
+"""
+    + TEST_PICTURE_YAML
+    + """\
   flavour: px4
 learner: {name: sarsa_lambda, seed: 3, epsilon: 0.2}
 search: {step_budget: 2500, expected_patients: 3}
 safety: {max_alt_m: 60}
 """
+)
 
 
 def _snapshot_tree() -> dict:
@@ -264,18 +263,7 @@ def test_kill_9_then_resume(
     assert reader.error is None and len(stamps) > 100
     after = [t for t in stamps if t > t_kill]
     assert len(after) > 100  # the resumed run logs into the same file
-    dump = subprocess.run(
-        [
-            sys.executable,
-            str(Path(sys.executable).parent / "mavlogdump.py"),
-            "--types",
-            "HEARTBEAT",
-            str(logs / "flight.tlog"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    dump = mavlogdump(logs / "flight.tlog", "HEARTBEAT", timeout=120)
     assert dump.returncode == 0 and dump.stdout.count("HEARTBEAT") > 2
     # and the whole flight re-runs to the same decisions, across the resumes
     v = verify(load_flight(logs))

@@ -24,23 +24,26 @@ import time
 from pathlib import Path
 from typing import Any
 
-MISSION = """\
+# The 8 x 6 test map, as a mission's ``truth.picture`` block: the soak's and the flight tests'
+# (tests/helpers.py), so they fly the same area.
+TEST_PICTURE = "......P.\n.##.###.\n...P....\n.#.###.#\nS.......\nSS...#..\n"
+TEST_PICTURE_YAML = "  picture: |\n" + "".join(f"    {row}\n" for row in TEST_PICTURE.splitlines())
+
+MISSION = (
+    """\
 name: soak
 area: {{origin: {{lat: 36.2025, lon: 36.1606, alt_m: 90}}, cell_m: 10, width: 8, height: 6}}
 flight: {{altitude_m: 15}}
 truth:
-  picture: |
-    ......P.
-    .##.###.
-    ...P....
-    .#.###.#
-    S.......
-    SS...#..
+"""
+    + TEST_PICTURE_YAML
+    + """\
 learner: {{name: {learner}, seed: 3, epsilon: 0.2}}
 search: {{step_budget: {steps}, expected_patients: 9}}
 safety: {{max_alt_m: 60, link_timeout_s: 2.0, link_loss_action: hold}}
 sitl: {{faults: {faults}}}
 """
+)
 
 
 def check(log_dir: Path, truth: Any) -> dict[str, Any]:
