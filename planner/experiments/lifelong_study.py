@@ -20,7 +20,7 @@ from planner.experiments.figures import curves
 from planner.experiments.rows import COST, ROWS, get_row
 from planner.experiments.sizes import Size
 from planner.experiments.stats import mean_ci
-from planner.experiments.study import Config, Results, RunData, Study
+from planner.experiments.study import Config, Results, RunData, Study, write_report
 from planner.experiments.tables import fmt_num, md_table, write_csv_blocks
 
 EPISODE_COLUMNS = (
@@ -332,8 +332,7 @@ class LifelongStudy(Study):
             md.append("## Average return per episode (mean ± 95% CI over seeds)\n\n")
             md.append(learner_table(res, res.configs, self.paper_text))
         md.append("\n" + self.notes(res))
-        md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
-        (res.out / "report.md").write_text("".join(md))
+        write_report(res, md, figs)
         return {"configs": summarise(res, res.configs), "figures": figs}
 
 

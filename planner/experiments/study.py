@@ -40,6 +40,13 @@ class Results:
         return next(c for c in self.configs if c.id == cid)
 
 
+def write_report(res: Results, md: list[str], figs: list[str]) -> None:
+    """``res.out/report.md``: the sections in ``md``, then the figures (every study's report
+    ends the same way)."""
+    md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
+    (res.out / "report.md").write_text("".join(md))
+
+
 class Study(ABC):
     name: str
     title: str

@@ -23,7 +23,7 @@ from planner.experiments.paper_values import TABLE10_CLASSICAL
 from planner.experiments.rows import ROWS
 from planner.experiments.sizes import Size
 from planner.experiments.stats import Interval, mean_ci
-from planner.experiments.study import Config, Results, RunData, Study
+from planner.experiments.study import Config, Results, RunData, Study, write_report
 from planner.experiments.tables import fmt_num, md_table, write_csv
 from planner.experiments.transfer_study import (
     run_transfer,
@@ -252,8 +252,7 @@ class ClassicalStudy(Study):
                 log=log,
             )
             figs.append(name)
-        md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
-        (res.out / "report.md").write_text("".join(md))
+        write_report(res, md, figs)
         return {
             "cells": {
                 f"{env}/{key}": {m: iv.as_dict() for m, iv in d.items()}

@@ -25,7 +25,7 @@ from planner.experiments.paper_values import SEARCH_TABLES, TEXT_VALUES
 from planner.experiments.rows import PAPER_SR_ROWS, ROWS
 from planner.experiments.sizes import Size
 from planner.experiments.studies.strategy import search_header
-from planner.experiments.study import Config, Results, RunData, Study
+from planner.experiments.study import Config, Results, RunData, Study, write_report
 from planner.experiments.transfer_study import (
     case_table,
     dstar_table,
@@ -114,8 +114,7 @@ class DynamicStudy(Study):
                 key=key,
             )
         md.append("\n## What D* holds\n\n" + dstar_table(res, tcfg))
-        md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
-        (res.out / "report.md").write_text("".join(md))
+        write_report(res, md, figs)
         return {
             "cases": transfer_summary(res, tcfg),
             "fig10": summarise(res, lcfg),

@@ -13,7 +13,7 @@ from typing import Any
 from planner.experiments.paper_values import SEARCH_TABLES
 from planner.experiments.rows import ROWS
 from planner.experiments.sizes import Size
-from planner.experiments.study import Config, Results, RunData, Study
+from planner.experiments.study import Config, Results, RunData, Study, write_report
 from planner.experiments.transfer_study import (
     case_table,
     dstar_table,
@@ -64,8 +64,7 @@ class StrategyStudy(Study):
         if max(res.configs[0].params["t_values"]) > 0:
             figs.append(pretrain_figure(res, res.configs, "strategy_pretraining.png"))
         md.append("\n## What D* holds\n\n" + dstar_table(res, res.configs))
-        md.append("\n## Figures\n\n" + "".join(f"![{f}]({f})\n\n" for f in figs))
-        (res.out / "report.md").write_text("".join(md))
+        write_report(res, md, figs)
         return {"cases": transfer_summary(res, res.configs), "figures": figs}
 
 
