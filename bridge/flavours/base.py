@@ -56,8 +56,12 @@ class Flavour:
             return
         p1, p2, p3 = self.set_mode_params(mode)
         self.host.command(mavlink.MAV_CMD_DO_SET_MODE, p1, p2, p3)
+        # heartbeats come at 1 Hz: on a lossy link three in a row go missing now and then, so
+        # wait as long as the link-loss watch tolerates silence (twice), not just 3 s
+        lost_after = getattr(self.host, "_link_lost_after_s", None)
+        wait = max(timeout_s, 2.0 * lost_after()) if lost_after is not None else timeout_s
         self.host.wait_until(
-            lambda: self.host.custom_mode == want, timeout_s, f"the heartbeat to show mode {mode}"
+            lambda: self.host.custom_mode == want, wait, f"the heartbeat to show mode {mode}"
         )
 
     # -- arming ---------------------------------------------------------------------------------
