@@ -341,3 +341,37 @@ def test_link_is_pumped_and_watched_while_bumping(monkeypatch: pytest.MonkeyPatc
     assert st.step == 40 and st.bumps == 40
     assert rides == ["heartbeat_idle"], "a loss while idle is seen (and ridden out once)"
     assert v.pumps > 40
+
+
+def test_mission_gcs_failsafe_reaches_the_mock_and_its_counters_the_summary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import io
+
+    from planner.errors import UserError
+
+    text = MISSION.format(flavour="ardupilot", action="rtl")
+    m = parse_mission(text + "sitl: {gcs_failsafe: land, gcs_timeout_s: 3}\n", source="g.yaml")
+    assert (m.sitl.gcs_failsafe, m.sitl.gcs_timeout_s) == ("land", 3.0)
+    assert fc.mock_options(m) == {"gcs_failsafe": "land", "gcs_timeout_s": 3.0}
+    assert "gcs_failsafe" not in fc.mock_options(parse_mission(text, source="g.yaml"))
+    for bad in ("gcs_failsafe: loiter", "gcs_timeout_s: 0"):
+        with pytest.raises(UserError, match="sitl." + bad.split(":")[0]):
+            parse_mission(text + f"sitl: {{{bad}}}\n", source="g.yaml")
+    seen: dict[str, Any] = {}
+    import sim.sitl  # start_mock imports MockAutopilot from there at call time
+
+    orig = sim.sitl.MockAutopilot
+
+    def spy(*a: Any, **kw: Any) -> Any:
+        seen.update(kw)
+        return orig(*a, **kw)
+
+    monkeypatch.setattr(sim.sitl, "MockAutopilot", spy)
+    opts = FlyOptions(log_dir=str(tmp_path / "g"), quiet=True, no_kb=True, steps=20,
+                      stream=io.StringIO())  # fmt: skip
+    res = fly(m, opts)
+    assert seen["gcs_failsafe"] == "land" and seen["gcs_timeout_s"] == 3.0
+    mk = res.summary["mock"]
+    assert mk["gcs_failsafes"] == 0 and mk["battery_failsafes"] == 0 and "sig_bad" in mk
+    assert "GCS-loss" in opts.stream.getvalue()

@@ -273,6 +273,15 @@ def format_summary(s: dict[str, Any]) -> str:
             f"  signing          {sg.get('good', 0)} good, {sg.get('bad', 0)} bad signatures, "
             f"{sg.get('rejected', 0)} rejected"
         )
+    mk = s.get("mock")
+    if mk:
+        lost = mk.get("fault_tx_lost", 0) + mk.get("fault_rx_lost", 0)
+        lines.append(
+            f"  mock             {mk.get('failsafes', 0)} failsafes, "
+            f"{mk.get('battery_failsafes', 0)} battery, {mk.get('gcs_failsafes', 0)} GCS-loss; "
+            f"{lost} datagrams lost, {mk.get('sig_bad', 0) + mk.get('sig_unsigned', 0)} "
+            f"rejected signatures"
+        )
     if s.get("kb"):
         kb = s["kb"]
         lines.append(
