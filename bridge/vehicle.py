@@ -713,6 +713,7 @@ class Vehicle:
         self.setpoints_sent += 1
         deadline = t_send + timeout
         next_repeat = t_send + repeat
+        t_retry = t_send
         arrived = refused = False
         while True:
             p = self.position_ned
@@ -747,6 +748,7 @@ class Vehicle:
                 self.keepalive.kick()
                 self.flavour.send_setpoint(n, e, d, yaw)
                 self.setpoints_sent += 1
+                t_retry = now
                 deadline = now + timeout
                 next_repeat = now + repeat
                 continue
@@ -764,7 +766,9 @@ class Vehicle:
             return self._stay(from_cell, retries, "vehicle_refused")
         if not arrived:
             p = self.position_ned
-            if p is None or self._pos_count == pos_before:
+            # no position since the last resend either: the outcome is unknown (a link going
+            # down), not "no progress"; the flight settles it once the link is back
+            if p is None or self._pos_count == pos_before or self._pos_time < t_retry:
                 raise LinkLost(
                     f"no position from the vehicle on {self.link.url} for "
                     f"{timeout * (retries + 1):.1f} s while flying to cell {target}"
