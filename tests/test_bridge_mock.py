@@ -211,12 +211,6 @@ def test_lost_arrival_bundle_recovers_fast(flavour):
         m.stop()
 
 
-@pytest.mark.xfail(
-    reason="the mock signs a REQUEST_MESSAGE reply (HOME_POSITION) before the COMMAND_ACK it "
-    "sends first (sim/sitl/autopilot.py Autopilot._command): pymavlink drops the reply as an "
-    "old timestamp; fixed in the mock, not the bridge",
-    strict=False,
-)
 def test_signed_flight_counts_no_bad_signatures():
     """Signing on, nobody attacking: every packet of the flight checks out on both sides (a
     reply signed before the ACK that precedes it would fail pymavlink's timestamp order)."""

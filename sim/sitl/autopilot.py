@@ -799,7 +799,9 @@ class Autopilot:
 
     def _command(self, cmd: int, p: tuple[float, ...], fr: Frame, src: Any, now: float) -> None:
         self.counters.commands += 1
-        after: list[bytes] = []
+        # built after the ACK, which goes out first: signed frames must leave in timestamp
+        # order (pymavlink drops a frame older than the last one of its stream)
+        after: Callable[[], list[bytes]] = list
         if cmd == CMD_ARM_DISARM:
             res = self._arm(p[0], p[1], now)
         elif cmd == CMD_DO_SET_MODE:
@@ -823,7 +825,7 @@ class Autopilot:
                 res = RES_UNSUPPORTED
             else:
                 res = RES_ACCEPTED
-                after = b(now)
+                after = lambda: b(now)  # noqa: E731
         elif cmd == CMD_SET_MESSAGE_INTERVAL:
             res = self._set_interval(p[0], p[1], now)
         elif cmd == CMD_GET_MESSAGE_INTERVAL:
@@ -832,7 +834,7 @@ class Autopilot:
                 iv = self._iv.get(mid)  # interval_us: 0 = not available, -1 = off
                 us = 0 if iv is None else (-1 if iv <= 0 else min(int(iv * 1e6), 2**31 - 1))
                 res = RES_ACCEPTED
-                after = [self.ap.msg("MESSAGE_INTERVAL", mid, us)]
+                after = lambda: [self.ap.msg("MESSAGE_INTERVAL", mid, us)]  # noqa: E731
             else:
                 res = RES_DENIED
         elif cmd == CMD_DO_CHANGE_SPEED:
@@ -844,7 +846,7 @@ class Autopilot:
         else:
             res = RES_UNSUPPORTED
         self._ack(cmd, res, fr, src)
-        for f in after:
+        for f in after():
             self.outbox.append((f, src))
 
     def _refuse(self) -> int:
