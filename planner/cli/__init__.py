@@ -10,10 +10,16 @@ import sys
 
 # subcommand name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "fly": ("planner.cli.fly", "fly a search mission (built-in mock by default, --connect URL for a real autopilot)"),
+    "fly": (
+        "planner.cli.fly",
+        "fly a search mission (built-in mock by default, --connect URL for a real autopilot)",
+    ),
     "sitl": ("planner.cli.sitl", "run the grid SITL mock autopilot on its own"),
     "replay": ("planner.cli.replay", "summarise, re-stream or verify a recorded flight"),
-    "pretrain": ("planner.cli.pretrain", "build a lifelong knowledge base on generated environments"),
+    "pretrain": (
+        "planner.cli.pretrain",
+        "build a lifelong knowledge base on generated environments",
+    ),
     "experiment": ("planner.cli.experiment", "reproduce the paper's studies"),
     "bench": ("planner.cli.bench", "measure learner and flight-loop speed"),
 }
