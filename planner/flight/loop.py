@@ -453,10 +453,30 @@ def fly(mission: Mission, opts: FlyOptions | None = None) -> FlightResult:
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     _write_json(log_dir / SETTINGS, settings)
-    state = FlightState(cfg, make_flight_learner(cfg, build_sr(kb, cfg)))
+    sr = build_sr(kb, cfg)
+    warm_up(cfg, sr)
+    state = FlightState(cfg, make_flight_learner(cfg, sr))
     session = _Session(mission, cfg, state, log_dir, opts, settings)
     session.kb_path, session.kb, session.kb_before = kb_path, kb, kb_before
     return session.run(use_mock=use_mock, flavour=flavour, url=opts.connect)
+
+
+def warm_up(cfg: FlightConfig, sr: Any) -> None:
+    """Compile the learner's kernels before take-off, on a throwaway learner (its own random
+    stream copy; the flight's learner is untouched). On a cold JIT cache the first decisions
+    would otherwise stall the loop for seconds in the air, long enough for the bridge's
+    watchdog to stop the PX4 setpoint stream and the vehicle to fall back to HOLD."""
+    learner = make_flight_learner(cfg, sr)
+    known = {int(c) for c in cfg.known_obstacles}  # state indices
+    s0 = next(s for s in range(cfg.n_states) if s not in known)
+    nb = [False, False, False, False]
+    if hasattr(learner, "sense"):
+        learner.sense(s0, nb)
+    learner.start(s0)
+    if hasattr(learner, "sense"):
+        learner.observe(0.0, s0, False, blocked=nb)
+    else:
+        learner.observe(0.0, s0, False)
 
 
 def _check_checkpoint_option(opts: FlyOptions) -> None:
@@ -774,7 +794,9 @@ def resume(opts: FlyOptions) -> FlightResult:
         from planner.knowledge import KnowledgeBase
 
         kb = KnowledgeBase.load(log_dir / settings["kb_before"], cfg.width, cfg.height)
-    state = FlightState(cfg, make_flight_learner(cfg, build_sr(kb, cfg)))
+    sr = build_sr(kb, cfg)
+    warm_up(cfg, sr)
+    state = FlightState(cfg, make_flight_learner(cfg, sr))
     loop_before: dict[str, Any] = {}
     ck = log_dir / CHECKPOINT
     from_step = 0
