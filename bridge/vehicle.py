@@ -184,7 +184,67 @@ class SenseReport:
     position_ned: tuple[float, float, float] | None
 
 
-class Vehicle:
+class VehicleTelemetry:
+    """What both backends' vehicles do alike with the telemetry they receive (mode, armed,
+    home, attitude, status, detections, neighbour senses); each backend class adds its own
+    transport, commands and stepping."""
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & 128)
+
+    @property
+    def mode(self) -> str:
+        return self.flavour.mode_name(self.custom_mode)
+
+    def link_ok(self) -> bool:
+        return self.last_heartbeat_age_s < self.safety.link_timeout_s
+
+    def _on_home_position(self, msg: Any) -> None:
+        # home in global and in the vehicle's local frame at once: the local origin follows
+        if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
+            return
+        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
+        self._set_offset(n - msg.x, e - msg.y, "HOME_POSITION")
+
+    def _on_global_origin(self, msg: Any) -> None:
+        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
+        self._set_offset(n, e, "GPS_GLOBAL_ORIGIN")
+
+    def _on_attitude(self, msg: Any) -> None:
+        if math.isfinite(msg.yaw):
+            self.yaw_rad = msg.yaw
+
+    def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
+        lst = self._dets_by_cell.setdefault(cell, [])
+        if pid not in lst:
+            lst.append(pid)
+        self.found.setdefault(pid, cell)
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+        self.statustexts.append((time.monotonic(), int(msg.severity), text))
+        if BLOCKED_TEXT in text.lower() and msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
+            self._blocked_events += 1
+
+    def _on_sys_status(self, msg: Any) -> None:
+        if msg.battery_remaining >= 0:
+            self.battery_pct = int(msg.battery_remaining)
+
+    def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
+        out = []
+        for a in range(N_DIRECTIONS):
+            c = neighbour_cell(cell[0], cell[1], a)
+            out.append(
+                not self.geo.in_grid(*c) or c in self.known_blocked or c in self.sensed_blocked
+            )
+        return out
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Vehicle(VehicleTelemetry):
     """A connected autopilot (see the module docstring for the step semantics)."""
 
     def __init__(
@@ -282,20 +342,9 @@ class Vehicle:
         return self.flavour.name
 
     @property
-    def armed(self) -> bool:
-        return bool(self.base_mode & 128)
-
-    @property
-    def mode(self) -> str:
-        return self.flavour.mode_name(self.custom_mode)
-
-    @property
     def last_heartbeat_age_s(self) -> float:
         """Seconds since the vehicle's last heartbeat (link-loss watch, issue 5)."""
         return time.monotonic() - self.link.last_vehicle_heartbeat
-
-    def link_ok(self) -> bool:
-        return self.last_heartbeat_age_s < self.safety.link_timeout_s
 
     @property
     def counters(self) -> dict[str, Any]:
@@ -367,17 +416,6 @@ class Vehicle:
             x, y, z = self._raw_local
             self.position_ned = (x + dn, y + de, z)
 
-    def _on_home_position(self, msg: Any) -> None:
-        # home in global and in the vehicle's local frame at once: the local origin follows
-        if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
-            return
-        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
-        self._set_offset(n - msg.x, e - msg.y, "HOME_POSITION")
-
-    def _on_global_origin(self, msg: Any) -> None:
-        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
-        self._set_offset(n, e, "GPS_GLOBAL_ORIGIN")
-
     def to_vehicle_ne(self, north: float, east: float) -> tuple[float, float]:
         """Mission-frame (north, east) -> the vehicle's LOCAL_NED frame."""
         dn, de = self.local_offset
@@ -389,10 +427,6 @@ class Vehicle:
             self.position_ned = (n, e, -msg.relative_alt * 1e-3)
             self._pos_count += 1
             self._pos_time = self.link.batch_time
-
-    def _on_attitude(self, msg: Any) -> None:
-        if math.isfinite(msg.yaw):
-            self.yaw_rad = msg.yaw
 
     def _on_proximity(self, msg: Any) -> None:
         self._sense_kinds.add(int(msg.get_msgId()))
@@ -431,26 +465,10 @@ class Vehicle:
         c = self.geo.ned_to_cell(p[0], p[1])
         return c if self.geo.in_grid(*c) else None
 
-    def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
-        lst = self._dets_by_cell.setdefault(cell, [])
-        if pid not in lst:
-            lst.append(pid)
-        self.found.setdefault(pid, cell)
-
     def _on_command_ack(self, msg: Any) -> None:
         # an ACK addressed to another GCS on a shared link is not ours (0 = not filled in)
         if getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem):
             self._acks[int(msg.command)] = msg
-
-    def _on_statustext(self, msg: Any) -> None:
-        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
-        self.statustexts.append((time.monotonic(), int(msg.severity), text))
-        if BLOCKED_TEXT in text.lower() and msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
-            self._blocked_events += 1
-
-    def _on_sys_status(self, msg: Any) -> None:
-        if msg.battery_remaining >= 0:
-            self.battery_pct = int(msg.battery_remaining)
 
     def pump(self, timeout: float = 0.0) -> int:
         """Process what has arrived (waiting up to ``timeout`` s for something)."""
@@ -876,15 +894,6 @@ class Vehicle:
             cell, False, blocked, [], self._neighbours(cell), 0.0, retries, reason, True
         )
 
-    def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
-        out = []
-        for a in range(N_DIRECTIONS):
-            c = neighbour_cell(cell[0], cell[1], a)
-            out.append(
-                not self.geo.in_grid(*c) or c in self.known_blocked or c in self.sensed_blocked
-            )
-        return out
-
     def sense(self) -> SenseReport:
         """Current cell, blocked neighbours and the patients detected there so far."""
         if self.cell is None:
@@ -916,9 +925,6 @@ class Vehicle:
 
     def __enter__(self) -> Vehicle:
         return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def signing_key_from(secret: bytes | str) -> bytes:

@@ -49,10 +49,10 @@ from bridge.safety import SafetyLimits, check_setpoint
 from bridge.sensing import N_DIRECTIONS, Proximity, neighbour_cell, parse_detection
 from bridge.tlog import TlogWriter
 from bridge.vehicle import (
-    BLOCKED_TEXT,
     BridgeSettings,
     CellOutcome,
     SenseReport,
+    VehicleTelemetry,
     signing_key_from,
 )
 
@@ -100,7 +100,7 @@ def _ignore_result(*_args: Any) -> None:
     """Callback of the watchdog's Offboard.stop_async: the heartbeat tells the outcome."""
 
 
-class MavsdkVehicle:
+class MavsdkVehicle(VehicleTelemetry):
     """A PX4 vehicle flown through MAVSDK (module docstring); same API as ``Vehicle``."""
 
     flavour_name = "px4"
@@ -207,20 +207,9 @@ class MavsdkVehicle:
     # -- properties ---------------------------------------------------------------------------
 
     @property
-    def armed(self) -> bool:
-        return bool(self.base_mode & 128)
-
-    @property
-    def mode(self) -> str:
-        return self.flavour.mode_name(self.custom_mode)
-
-    @property
     def last_heartbeat_age_s(self) -> float:
         """Seconds since the vehicle's last heartbeat (link-loss watch)."""
         return time.monotonic() - self.link.last_vehicle_heartbeat
-
-    def link_ok(self) -> bool:
-        return self.last_heartbeat_age_s < self.safety.link_timeout_s
 
     @property
     def counters(self) -> dict[str, Any]:
@@ -278,10 +267,6 @@ class MavsdkVehicle:
         self.custom_mode = int(msg.custom_mode)
         self.base_mode = int(msg.base_mode)
 
-    def _on_attitude(self, msg: Any) -> None:
-        if math.isfinite(msg.yaw):
-            self.yaw_rad = msg.yaw
-
     def _on_tap_local_position(self, msg: Any) -> None:
         if msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
             self._tap_pos_time = self.link.batch_time
@@ -304,22 +289,6 @@ class MavsdkVehicle:
             return  # a repeat for the patient of the cell being left
         self._transit_dets.append(pid)
 
-    def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
-        lst = self._dets_by_cell.setdefault(cell, [])
-        if pid not in lst:
-            lst.append(pid)
-        self.found.setdefault(pid, cell)
-
-    def _on_statustext(self, msg: Any) -> None:
-        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
-        self.statustexts.append((time.monotonic(), int(msg.severity), text))
-        if BLOCKED_TEXT in text.lower() and msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
-            self._blocked_events += 1
-
-    def _on_sys_status(self, msg: Any) -> None:
-        if msg.battery_remaining >= 0:
-            self.battery_pct = int(msg.battery_remaining)
-
     def _set_offset(self, north: float, east: float, source: str) -> None:
         if not self.settings.use_home_offset:
             return
@@ -330,16 +299,6 @@ class MavsdkVehicle:
         if self._raw_local is not None:
             x, y, z = self._raw_local
             self.position_ned = (x + dn, y + de, z)
-
-    def _on_home_position(self, msg: Any) -> None:
-        if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
-            return
-        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
-        self._set_offset(n - msg.x, e - msg.y, "HOME_POSITION")
-
-    def _on_global_origin(self, msg: Any) -> None:
-        n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
-        self._set_offset(n, e, "GPS_GLOBAL_ORIGIN")
 
     # -- MAVSDK telemetry (MAVSDK's callback thread) ------------------------------------------
 
@@ -681,15 +640,6 @@ class MavsdkVehicle:
             cell, False, True, [], self._neighbours(cell), 0.0, retries, reason, True
         )
 
-    def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
-        out = []
-        for a in range(N_DIRECTIONS):
-            c = neighbour_cell(cell[0], cell[1], a)
-            out.append(
-                not self.geo.in_grid(*c) or c in self.known_blocked or c in self.sensed_blocked
-            )
-        return out
-
     def sense(self) -> SenseReport:
         """Current cell, blocked neighbours and the patients detected there so far."""
         if self.cell is None:
@@ -780,9 +730,6 @@ class MavsdkVehicle:
 
     def __enter__(self) -> MavsdkVehicle:
         return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def connect_mavsdk_vehicle(
