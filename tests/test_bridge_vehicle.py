@@ -34,7 +34,8 @@ class _Null:
 
 class FakeAutopilot(threading.Thread):
     """Instant grid vehicle: follows setpoints in its setpoint mode, refuses obstacles with
-    STATUSTEXT "target blocked", reports senses then position at arrival (INTERFACES.md)."""
+    STATUSTEXT "target blocked", reports senses, then detection and position in one datagram
+    at arrival (INTERFACES.md)."""
 
     def __init__(
         self,
@@ -111,6 +112,17 @@ class FakeAutopilot(threading.Thread):
         if pid is not None:
             self.send(self.det.named_value_int_encode(0, b"PATIENT", pid), self.det)
 
+    def arrival_bundle(self):
+        # like the mock: the detection and then the new position in one datagram, so the
+        # bridge has both before it counts the step as arrived (separate datagrams would race)
+        data = b""
+        pid = self.patients.get(GEO.ned_to_cell(self.pos[0], self.pos[1]))
+        if self.detect_on_arrival and pid is not None:
+            data += self.det.named_value_int_encode(0, b"PATIENT", pid).pack(self.det)
+        x, y = self.pos[0] - self.origin[0], self.pos[1] - self.origin[1]
+        data += self.mav.local_position_ned_encode(0, x, y, self.pos[2], 0, 0, 0).pack(self.mav)
+        self.sock.sendto(data, ("127.0.0.1", self.port))
+
     def ack(self, cmd, result=0):
         self.send(self.mav.command_ack_encode(cmd, result, 0, 0, 255, 190))
 
@@ -162,9 +174,7 @@ class FakeAutopilot(threading.Thread):
                 self.detect()  # still about the cell being left
             self.pos = [mx, my, m.z]
             self.senses()
-            self.position()
-            if self.detect_on_arrival:
-                self.detect()
+            self.arrival_bundle()
 
     def run(self):
         last_hb = 0.0
