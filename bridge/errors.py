@@ -8,3 +8,12 @@ class BridgeError(Exception):
 
 class LinkLost(BridgeError):
     """The vehicle stopped talking (no heartbeat or telemetry within the mission's limit)."""
+
+
+class ModeChanged(BridgeError):
+    """The vehicle left the setpoint mode (OFFBOARD/GUIDED) without the bridge asking: a pilot
+    took over or the autopilot's own failsafe fired. Never fought: the planner pauses."""
+
+    def __init__(self, msg: str, mode: str = "") -> None:
+        super().__init__(msg)
+        self.mode = mode
