@@ -137,3 +137,68 @@ def test_planner_sitl_process_flies_for_a_pymavlink_client(picture):
     finally:
         proc.terminate()
         proc.wait(5)
+
+
+GCS_MISSION = """\
+area:
+  origin: {lat: 36.2, lon: 36.1}
+  cell_m: 10
+  width: 3
+  height: 3
+truth:
+  picture: |
+    ..P
+    .#.
+    S..
+sitl: {gcs_failsafe: land, gcs_timeout_s: 3}
+"""
+
+
+def _sitl_mock(monkeypatch: pytest.MonkeyPatch) -> dict:
+    """Run ``planner sitl`` with MockAutopilot spied on: the keyword arguments it got."""
+    import sim.sitl
+
+    seen: dict = {}
+    orig = sim.sitl.MockAutopilot
+
+    def spy(*a, **kw):
+        seen.update(kw)
+        return orig(*a, **kw)
+
+    monkeypatch.setattr(sim.sitl, "MockAutopilot", spy)
+    return seen
+
+
+@pytest.mark.parametrize(
+    "extra,want",
+    [
+        ([], ("land", 3.0)),  # the mission's sitl.gcs_failsafe / gcs_timeout_s apply
+        (["--gcs-failsafe", "rtl"], ("rtl", 3.0)),  # the command line overrides
+        (["--gcs-timeout", "7"], ("land", 7.0)),
+        (["--gcs-failsafe", "hold", "--gcs-timeout", "2"], ("hold", 2.0)),
+    ],
+)
+def test_mission_gcs_failsafe_applies_command_line_overrides(
+    tmp_path, capsys, monkeypatch, extra, want
+):
+    m = tmp_path / "gcs.yaml"
+    m.write_text(GCS_MISSION)
+    seen = _sitl_mock(monkeypatch)
+    rc = main(["sitl", "--mission", str(m), "--bind", "127.0.0.1:0", "--duration", "0.1", *extra])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert (seen["gcs_failsafe"], seen["gcs_timeout_s"]) == want
+    assert f"GCS-loss failsafe {want[0]} after {want[1]:g} s" in out
+
+
+def test_gcs_failsafe_off_without_mission_setting(picture, capsys, monkeypatch):
+    seen = _sitl_mock(monkeypatch)
+    rc = main(["sitl", "--map", str(picture), "--bind", "127.0.0.1:0", "--duration", "0.1"])
+    assert rc == 0 and seen["gcs_failsafe"] is None and seen["gcs_timeout_s"] == 5.0
+    assert "GCS-loss failsafe" not in capsys.readouterr().out
+
+
+def test_bad_gcs_timeout_on_the_command_line_is_one_line(picture, capsys):
+    rc = main(["sitl", "--map", str(picture), "--gcs-timeout", "0", "--duration", "0.1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--gcs-timeout: must be > 0" in err and err.count("\n") == 1

@@ -91,10 +91,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--gcs-failsafe",
         choices=("rtl", "land", "hold"),
         help="on ground-station heartbeat loss in the air (ArduPilot FS_GCS_ENABLE, PX4 "
-        "NAV_DLL_ACT; default off, as on both)",
+        "NAV_DLL_ACT; default: the mission's sitl.gcs_failsafe, else off, as on both)",
     )
     f.add_argument(
-        "--gcs-timeout", type=float, default=5.0, metavar="S", help="heartbeat loss time (5 s)"
+        "--gcs-timeout",
+        type=float,
+        metavar="S",
+        help="heartbeat loss time (default: the mission's sitl.gcs_timeout_s, else 5 s)",
     )
     b = p.add_argument_group("battery (drains with distance and time in the air)")
     b.add_argument(
@@ -231,6 +234,9 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
             "battery": battery,
             "signing_key": key,
             "signing_setup": setup,
+            # the mission's GCS-loss failsafe (the command line overrides it in run())
+            "gcs_failsafe": getattr(sx, "gcs_failsafe", None),
+            "gcs_timeout_s": float(getattr(sx, "gcs_timeout_s", 5.0)),
         }
         return m.truth_map(), m.geo_frame(), d
     from bridge.geo import GeoFrame
@@ -247,7 +253,15 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
     return (
         gm,
         geo,
-        {**d, "faults": None, "battery": None, "signing_key": None, "signing_setup": True},
+        {
+            **d,
+            "faults": None,
+            "battery": None,
+            "signing_key": None,
+            "signing_setup": True,
+            "gcs_failsafe": None,
+            "gcs_timeout_s": 5.0,
+        },
     )
 
 
@@ -268,6 +282,11 @@ def run(args: argparse.Namespace) -> int:
         instant, speed = d["instant"], d["speed"]
     seed = d["seed"] if args.seed is None else args.seed
     sysid = d["sysid"] if args.sysid is None else args.sysid
+    # the command line wins over the mission's sitl.gcs_failsafe / sitl.gcs_timeout_s
+    gcs_failsafe = args.gcs_failsafe if args.gcs_failsafe is not None else d["gcs_failsafe"]
+    gcs_timeout = args.gcs_timeout if args.gcs_timeout is not None else d["gcs_timeout_s"]
+    if not gcs_timeout > 0:
+        raise UserError(f"command line: --gcs-timeout: must be > 0 s, got {gcs_timeout:g}")
     try:
         faults = fault_settings(args, d["faults"], seed=seed)
         battery = battery_settings(args, d["battery"])
@@ -290,8 +309,8 @@ def run(args: argparse.Namespace) -> int:
             battery=battery,
             signing_key=key,
             signing_setup=d["signing_setup"] and not args.no_signing_setup,
-            gcs_failsafe=args.gcs_failsafe,
-            gcs_timeout_s=args.gcs_timeout,
+            gcs_failsafe=gcs_failsafe,
+            gcs_timeout_s=gcs_timeout,
         )
         port = mock.serve(args.bind, args.out)
     except (ValueError, OSError) as exc:
@@ -316,6 +335,8 @@ def run(args: argparse.Namespace) -> int:
         )
     if key is not None:
         extras.append("signing on (key loaded; never printed)")
+    if gcs_failsafe is not None:
+        extras.append(f"GCS-loss failsafe {gcs_failsafe} after {gcs_timeout:g} s")
     if extras:
         print("planner sitl: " + "; ".join(extras), flush=True)
     t_end = None if args.duration is None else time.monotonic() + args.duration
