@@ -1,7 +1,7 @@
 """The bridge to an autopilot: MAVLink transport, autopilot flavours (PX4 offboard, ArduPilot
 GUIDED), cell <-> geo mapping, safety gates and telemetry logs. Imports nothing else of ours."""
 
-from bridge.errors import BridgeError, LinkLost
+from bridge.errors import BridgeError, CommandRefused, LinkLost, ModeChanged
 from bridge.geo import GeoFrame
 from bridge.mavlink import Link, open_link, parse_url
 from bridge.safety import GateResult, SafetyLimits, check_setpoint
@@ -12,10 +12,12 @@ __all__ = [
     "BridgeError",
     "BridgeSettings",
     "CellOutcome",
+    "CommandRefused",
     "GateResult",
     "GeoFrame",
     "Link",
     "LinkLost",
+    "ModeChanged",
     "SafetyLimits",
     "SenseReport",
     "TlogReader",

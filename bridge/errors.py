@@ -17,3 +17,14 @@ class ModeChanged(BridgeError):
     def __init__(self, msg: str, mode: str = "") -> None:
         super().__init__(msg)
         self.mode = mode
+
+
+class CommandRefused(BridgeError):
+    """The autopilot answered a COMMAND_LONG with DENIED, UNSUPPORTED, FAILED or CANCELLED
+    (``result``, MAV_RESULT) on try ``attempt`` (0 = the first send)."""
+
+    def __init__(self, msg: str, command: int = 0, result: int = 0, attempt: int = 0) -> None:
+        super().__init__(msg)
+        self.command = command
+        self.result = result
+        self.attempt = attempt

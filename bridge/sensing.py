@@ -17,6 +17,11 @@ Conventions (docs/INTERFACES.md "MAVLink conventions"):
   the sectors whose centres lie within ``ANGLE_TOLERANCE_DEG`` of it count; any one reading closer
   than one cell blocks the neighbour (inside that cone a ray can only be stopped that close by
   the neighbour cell itself, never by a diagonal one).
+* Stamps: each reading keeps its receive time and the vehicle's own clock (``time_boot_ms``;
+  OBSTACLE_DISTANCE ``time_usec`` / 1000, unless it is a UNIX time). A reading older by the
+  vehicle's clock than the one held for a direction (reordered on the link) is dropped; the
+  bridge takes a reading as a sense of a new cell only if it was made at or after the arrival
+  position (:meth:`Proximity.fresh`), by the vehicle's clock when both are stamped.
 * Detector: ``NAMED_VALUE_INT`` with ``name == "PATIENT"`` from the vehicle's component 191
   (MAV_COMP_ID_ONBOARD_COMPUTER); ``value`` is the patient id.
 """
@@ -36,6 +41,11 @@ ANGLE_TOLERANCE_DEG = 22.5
 DETECTOR_COMPONENT_ID = 191
 DETECTION_NAME = "PATIENT"
 UNKNOWN_DISTANCE = 65535
+# OBSTACLE_DISTANCE.time_usec may be a UNIX time (spec): above ~3 years it is no boot clock
+_BOOT_US_MAX = 10**14
+# a reading this much older than the one held is a reboot or a wrap of the vehicle's clock,
+# not a reordered packet: take it
+_REBOOT_MS = 10_000
 
 # grid quadrant clockwise from +y (0 = +y, 1 = +x, 2 = -y, 3 = -x) -> action index
 _QUADRANT_TO_ACTION = (UP, RIGHT, DOWN, LEFT)
@@ -104,6 +114,14 @@ def parse_obstacle_distance(
     return out
 
 
+def boot_ms_of(msg: Any) -> int:
+    """The vehicle's clock (ms since boot) of a proximity message; 0 when it is not stamped."""
+    if msg.get_type() == "OBSTACLE_DISTANCE":
+        us = int(getattr(msg, "time_usec", 0))
+        return us // 1000 if 0 < us < _BOOT_US_MAX else 0
+    return max(0, int(getattr(msg, "time_boot_ms", 0)))
+
+
 def parse_detection(msg: Any, detector_component: int = DETECTOR_COMPONENT_ID) -> int | None:
     """NAMED_VALUE_INT "PATIENT" from the detector component -> patient id, else None."""
     if msg.get_srcComponent() != detector_component:
@@ -119,7 +137,8 @@ def parse_detection(msg: Any, detector_component: int = DETECTOR_COMPONENT_ID) -
 
 @dataclass
 class Proximity:
-    """Latest proximity reading per grid direction, with receive times (monotonic).
+    """Latest proximity reading per grid direction, with receive times (monotonic) and the
+    vehicle's clock (``boot_ms``, 0 when the vehicle does not stamp).
 
     ``seen[a]`` says a sensor has ever covered direction ``a``: the bridge waits for fresh
     readings only from directions that have sensors, so a vehicle without any is not slowed.
@@ -130,37 +149,59 @@ class Proximity:
     blocked: list[bool] = field(default_factory=lambda: [False] * N_DIRECTIONS)
     stamp: list[float] = field(default_factory=lambda: [0.0] * N_DIRECTIONS)
     seen: list[bool] = field(default_factory=lambda: [False] * N_DIRECTIONS)
+    boot_ms: list[int] = field(default_factory=lambda: [0] * N_DIRECTIONS)
+    reordered: int = 0  # readings dropped as older than the one held (by the vehicle's clock)
 
-    def update(self, msg: Any, yaw_rad: float, now: float | None = None) -> bool:
-        """Feed a DISTANCE_SENSOR or OBSTACLE_DISTANCE; returns whether it told anything."""
+    def _take(self, a: int, blocked: bool, t: float, ms: int) -> bool:
+        held = self.boot_ms[a]
+        if 0 < ms < held and held - ms < _REBOOT_MS:
+            self.reordered += 1  # a late packet: what the vehicle saw before the held reading
+            return False
+        self.blocked[a] = blocked
+        self.stamp[a] = t
+        self.seen[a] = True
+        self.boot_ms[a] = ms
+        return True
+
+    def update(
+        self, msg: Any, yaw_rad: float, now: float | None = None, clock: bool = True
+    ) -> bool:
+        """Feed a DISTANCE_SENSOR or OBSTACLE_DISTANCE; returns whether it told anything.
+        ``clock=False``: its stamp is not on the clock the positions use (a companion
+        computer's sensor has its own boot time), so only the receive time counts."""
         t = time.monotonic() if now is None else now
         kind = msg.get_type()
+        ms = boot_ms_of(msg) if clock else 0
         if kind == "DISTANCE_SENSOR":
             r = parse_distance_sensor(msg, self.cell_m, yaw_rad, self.heading_deg)
             if r is None:
                 return False
-            a, b = r
-            self.blocked[a] = b
-            self.stamp[a] = t
-            self.seen[a] = True
-            return True
+            return self._take(r[0], r[1], t, ms)
         if kind == "OBSTACLE_DISTANCE":
             told = False
             for a, b in enumerate(
                 parse_obstacle_distance(msg, self.cell_m, yaw_rad, self.heading_deg)
             ):
-                if b is None:
-                    continue
-                self.blocked[a] = b
-                self.stamp[a] = t
-                self.seen[a] = True
-                told = True
+                if b is not None and self._take(a, b, t, ms):
+                    told = True
             return told
         return False
 
-    def stale(self, since: float) -> list[int]:
-        """Directions with a sensor whose latest reading is older than ``since``."""
-        return [a for a in range(N_DIRECTIONS) if self.seen[a] and self.stamp[a] < since]
+    def fresh(self, a: int, since: float, since_ms: int = 0) -> bool:
+        """Whether direction ``a``'s reading was made at or after ``since_ms`` by the vehicle's
+        clock (both stamped), else received at or after ``since`` (monotonic). Under latency a
+        reading made at the old cell can be received after the setpoint: only the vehicle's
+        clock tells it apart."""
+        ms = self.boot_ms[a]
+        if since_ms > 0 and ms > 0:
+            return ms >= since_ms
+        return self.stamp[a] >= since
+
+    def stale(self, since: float, since_ms: int = 0) -> list[int]:
+        """Directions with a sensor whose latest reading is not :meth:`fresh`."""
+        return [
+            a for a in range(N_DIRECTIONS) if self.seen[a] and not self.fresh(a, since, since_ms)
+        ]
 
     def neighbours(self) -> list[bool]:
         return list(self.blocked)

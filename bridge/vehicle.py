@@ -60,7 +60,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from bridge.errors import BridgeError, LinkLost
+from bridge.errors import BridgeError, CommandRefused, LinkLost, ModeChanged
 from bridge.flavours import Flavour, KeepAlive, flavour_class
 from bridge.flavours.base import NOT_ARMED_MESSAGE
 from bridge.geo import GeoFrame
@@ -98,8 +98,16 @@ _AUTOPILOT_ONLY = frozenset(
         "HOME_POSITION",
         "GPS_GLOBAL_ORIGIN",
         "SYS_STATUS",
+        "EXTENDED_SYS_STATE",
     }
 )
+# a heartbeat of the mode before a change, this soon after the change showed, was overtaken on
+# the link (reordering): no mode change by the vehicle
+_LATE_HEARTBEAT_S = 1.0
+MAV_CMD_DO_SET_MODE = 176
+COMMAND_LONG_ID = 76
+AIRBORNE_CLIMB_M = 0.3  # climbed this much since the take-off was sent: it is taking off
+MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_TAKEOFF = 2, 3
 
 
 @dataclass(frozen=True)
@@ -186,8 +194,54 @@ class SenseReport:
 
 class VehicleTelemetry:
     """What both backends' vehicles do alike with the telemetry they receive (mode, armed,
-    home, attitude, status, detections, neighbour senses); each backend class adds its own
-    transport, commands and stepping."""
+    home, attitude, status, detections, neighbour senses, the mode watch) and the planner's
+    calls that need no transport (``restore``, the mode properties); each backend class adds
+    its own transport, commands and stepping. Handlers run where the backend receives (the
+    caller's thread for pymavlink, the tap's reader thread under a lock for MAVSDK)."""
+
+    def _init_telemetry(self, known_blocked: Iterable[tuple[int, int]]) -> None:
+        """The state the shared handlers keep (called by each backend's ``__init__``)."""
+        self.yaw_rad: float | None = None
+        self.battery_pct: int | None = None
+        self.landed_state: int | None = None  # EXTENDED_SYS_STATE, once heard
+        self.proximity = Proximity(self.geo.cell_m, self.geo.heading_deg)
+        # mission-frame NED of the vehicle's local-frame origin (its EKF origin)
+        self.local_offset: tuple[float, float] = (0.0, 0.0)
+        self.local_offset_source: str | None = None
+        self._raw_local: tuple[float, float, float] | None = None  # as the vehicle sent it
+        self.position_ned: tuple[float, float, float] | None = None  # mission frame
+        self._pos_count = 0
+        self._pos_time = 0.0  # receive time (batch) of the latest position
+        self._pos_boot_ms = 0  # the vehicle's clock of the latest position (0: not stamped)
+        # the step's target (north, east, radius^2) and the vehicle's clock of the first
+        # position report inside it: senses of the new cell count from then (stale senses)
+        self._arrive_at: tuple[float, float, float] | None = None
+        self._arrive_ms: int | None = None
+        self._blocked_events = 0
+        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=20)
+        # grid state
+        self.altitude_m: float | None = None
+        self.cell: tuple[int, int] | None = None
+        self.known_blocked: set[tuple[int, int]] = {(int(c[0]), int(c[1])) for c in known_blocked}
+        self.sensed_blocked: set[tuple[int, int]] = set()
+        self._dets_by_cell: dict[tuple[int, int], list[int]] = {}
+        self.found: dict[int, tuple[int, int]] = {}  # patient id -> cell of first detection
+        self._pending_dets: list[int] = []  # detections of the datagram being dispatched
+        # mode watch: the mode the bridge last asked for, whether a heartbeat has shown it
+        # since, and whether the vehicle then left the setpoint mode on its own
+        self._mode_cmd: int | None = None
+        self._mode_prev: int | None = None
+        self._mode_ok_at: float | None = None
+        self._mode_left = False
+        # counters
+        self.setpoints_sent = 0
+        self.retries = 0
+        self.gate_refusals: dict[str, int] = {}
+        self.vehicle_refusals = 0
+        self.ignored_msgs = 0
+        self.detection_msgs = 0
+        self.detections_elsewhere = 0  # a found patient reported at another cell: ignored
+        self.mode_changes_by_vehicle = 0  # times the vehicle left the setpoint mode itself
 
     @property
     def armed(self) -> bool:
@@ -200,6 +254,92 @@ class VehicleTelemetry:
     def link_ok(self) -> bool:
         return self.last_heartbeat_age_s < self.safety.link_timeout_s
 
+    # -- the mode watch -------------------------------------------------------------------------
+
+    @property
+    def in_setpoint_mode(self) -> bool:
+        """The vehicle is in the setpoint mode (OFFBOARD/GUIDED) the bridge put it in, and has
+        not left it since (as of the last heartbeat received; nothing is sent or read)."""
+        sp = self._setpoint_custom_mode()
+        return (
+            self._mode_cmd == sp
+            and self._mode_ok_at is not None
+            and not self._mode_left
+            and self.custom_mode == sp
+        )
+
+    @property
+    def mode_left_by_vehicle(self) -> str | None:
+        """The vehicle's current mode (name) once it left the bridge's setpoint mode without
+        the bridge asking (a pilot, another ground station, its own failsafe); None otherwise.
+        Stays set, and the bridge sends no setpoint, until ``prepare()`` takes control back."""
+        return self.mode if self._mode_left else None
+
+    def _setpoint_custom_mode(self) -> int:
+        return int(self.flavour.modes[self.flavour.setpoint_mode])
+
+    def expect_mode(self, custom_mode: int) -> None:
+        """The bridge itself asks for ``custom_mode`` (any of its commands or the flight's
+        link-loss action): a change to it is no mode change by the vehicle."""
+        if custom_mode != self._mode_cmd:
+            self._mode_prev = self.custom_mode
+            self._mode_cmd = custom_mode
+            self._mode_ok_at = time.monotonic() if self.custom_mode == custom_mode else None
+        self._mode_left = False
+
+    def _forget_mode(self) -> None:
+        # prepare(): the bridge retakes control deliberately, whatever mode it finds
+        self._mode_cmd = self._mode_prev = self._mode_ok_at = None
+        self._mode_left = False
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            return
+        cm = int(msg.custom_mode)
+        self.custom_mode = cm
+        self.base_mode = int(msg.base_mode)
+        want = self._mode_cmd
+        if want is None:
+            return
+        now = time.monotonic()
+        if cm == want:
+            if self._mode_ok_at is None:
+                self._mode_ok_at = now
+            return
+        if self._mode_ok_at is None or self._mode_left or want != self._setpoint_custom_mode():
+            return  # not confirmed yet, already noticed, or a mode the bridge left itself
+        if cm == self._mode_prev and now - self._mode_ok_at < _LATE_HEARTBEAT_S:
+            return  # a heartbeat from before the change, overtaken on the link
+        self._mode_left = True
+        self.mode_changes_by_vehicle += 1
+
+    def _check_mode(self, doing: str) -> None:
+        """ModeChanged when the vehicle left the setpoint mode on its own: never fight it."""
+        if not self._mode_left:
+            return
+        sp = self.flavour.setpoint_mode
+        raise ModeChanged(
+            f"the vehicle left {sp} for {self.mode} without the bridge asking (a pilot, a "
+            f"ground station or its failsafe) while {doing}; the bridge does not fight it: "
+            f"prepare() takes control back" + self._recent_text_hint(),
+            mode=self.mode,
+        )
+
+    def _check_mode_before_step(self) -> None:
+        """Before a setpoint goes out: the vehicle must be in the setpoint mode."""
+        self._check_mode("a step began")
+        sp = self._setpoint_custom_mode()
+        if self.armed and self.custom_mode != sp:
+            # not left on its own, but not following setpoints either (a mode the bridge set:
+            # finish, the link-loss action): a setpoint now would be ignored or fight it
+            raise ModeChanged(
+                f"the vehicle is in {self.mode}, not {self.flavour.setpoint_mode}: call "
+                "prepare() before goto_cell()",
+                mode=self.mode,
+            )
+
+    # -- telemetry ------------------------------------------------------------------------------
+
     def _on_home_position(self, msg: Any) -> None:
         # home in global and in the vehicle's local frame at once: the local origin follows
         if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
@@ -211,9 +351,79 @@ class VehicleTelemetry:
         n, e, _ = self.geo.global_to_ned(msg.latitude * 1e-7, msg.longitude * 1e-7)
         self._set_offset(n, e, "GPS_GLOBAL_ORIGIN")
 
+    def _set_offset(self, north: float, east: float, source: str) -> None:
+        if not (self.settings.use_home_offset and self.settings.setpoint_frame == "local"):
+            return
+        # below lat/lon resolution (1e-7 deg ~ 1.1 cm) an offset is rounding noise
+        dn = north if abs(north) >= 0.05 else 0.0
+        de = east if abs(east) >= 0.05 else 0.0
+        self.local_offset = (dn, de)
+        self.local_offset_source = source
+        if self._raw_local is not None:  # the last position, in the newly placed frame
+            x, y, z = self._raw_local
+            self.position_ned = (x + dn, y + de, z)
+
+    def to_vehicle_ne(self, north: float, east: float) -> tuple[float, float]:
+        """Mission-frame (north, east) -> the vehicle's LOCAL_NED frame."""
+        dn, de = self.local_offset
+        return (north - dn, east - de)
+
     def _on_attitude(self, msg: Any) -> None:
         if math.isfinite(msg.yaw):
             self.yaw_rad = msg.yaw
+
+    def _on_extended_sys_state(self, msg: Any) -> None:
+        self.landed_state = int(msg.landed_state)
+
+    def _on_proximity(self, msg: Any) -> None:
+        # the autopilot's own stamps share its positions' clock; a companion's do not
+        same_clock = msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID
+        yaw = self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad
+        self.proximity.update(msg, yaw, self.link.batch_time, clock=same_clock)
+
+    def _note_position(self, north: float, east: float, boot_ms: int) -> None:
+        """A position report (mission frame) with the vehicle's clock: the first one inside
+        the step's target radius dates the arrival."""
+        self._pos_boot_ms = boot_ms
+        t = self._arrive_at
+        if t is not None and self._arrive_ms is None:
+            if (north - t[0]) ** 2 + (east - t[1]) ** 2 <= t[2]:
+                self._arrive_ms = boot_ms
+
+    def _on_named_value_int(self, msg: Any) -> None:
+        pid = parse_detection(msg, self.settings.detector_component)
+        if pid is None:
+            return
+        self.detection_msgs += 1
+        # placed once the whole datagram is in: a position after it in the same datagram
+        # (the arrival bundle) is where the vehicle was when it saw the patient
+        self._pending_dets.append(pid)
+
+    def _on_datagram_end(self) -> None:
+        if not self._pending_dets:
+            return
+        pids, self._pending_dets = self._pending_dets, []
+        cell = self._reported_cell()
+        if cell is None:
+            return  # no position yet: nowhere to put it (the detector repeats at 2 Hz)
+        for pid in pids:
+            where = self.found.get(pid)
+            if where is not None and where != cell:
+                self.detections_elsewhere += 1  # e.g. a reordered late repeat
+                continue
+            self._record_detection(cell, pid)
+
+    def _reported_ned(self) -> tuple[float, float, float] | None:
+        """The vehicle's latest position report as received (mission frame)."""
+        return self.position_ned
+
+    def _reported_cell(self) -> tuple[int, int] | None:
+        """The grid cell of the vehicle's latest position report (None: none, off the grid)."""
+        p = self._reported_ned()
+        if p is None:
+            return None
+        c = self.geo.ned_to_cell(p[0], p[1])
+        return c if self.geo.in_grid(*c) else None
 
     def _record_detection(self, cell: tuple[int, int], pid: int) -> None:
         lst = self._dets_by_cell.setdefault(cell, [])
@@ -230,6 +440,109 @@ class VehicleTelemetry:
     def _on_sys_status(self, msg: Any) -> None:
         if msg.battery_remaining >= 0:
             self.battery_pct = int(msg.battery_remaining)
+
+    def _recent_text_hint(self, window_s: float = 5.0) -> str:
+        now = time.monotonic()
+        texts = [t for (ts, _sev, t) in list(self.statustexts) if now - ts <= window_s]
+        return f" (vehicle says: {texts[-1]})" if texts else ""
+
+    # -- grid state -----------------------------------------------------------------------------
+
+    def set_known_blocked(self, cells: Iterable[tuple[int, int]]) -> None:
+        """Obstacles known before flight (the mission's known map)."""
+        self.known_blocked = {(int(c[0]), int(c[1])) for c in cells}
+
+    def restore(
+        self,
+        sensed_blocked: Iterable[tuple[int, int]] = (),
+        detections: Iterable[tuple[tuple[int, int], int]] = (),
+    ) -> None:
+        """What an earlier connection of the same flight knew (``planner fly --resume``): the
+        cells sensed blocked (gate and ``neighbours_blocked``) and the finds as ``(cell,
+        patient id)`` pairs (so the patient stays with its cell, see the module docstring)."""
+        for c in sensed_blocked:
+            self.sensed_blocked.add((int(c[0]), int(c[1])))
+        for cell, pid in detections:
+            self._record_detection((int(cell[0]), int(cell[1])), int(pid))
+
+    def _gate(self, x: int, y: int, t0: float) -> CellOutcome | None:
+        """The safety gate: the bump (no traffic) for a refused cell, None for a cell to fly."""
+        assert self.cell is not None and self.altitude_m is not None
+        cur = self.cell
+        gate = check_setpoint(
+            self.geo,
+            self.safety,
+            x,
+            y,
+            self.altitude_m,
+            self.known_blocked,
+            self.sensed_blocked,
+            cur,
+            self.settings.adjacent_only,
+        )
+        if gate.allowed:
+            return None
+        self.gate_refusals[gate.reason] = self.gate_refusals.get(gate.reason, 0) + 1
+        return CellOutcome(
+            cur, False, True, [], self._neighbours(cur), time.perf_counter() - t0, 0,
+            gate.reason, False,
+        )  # fmt: skip
+
+    def _take_senses(self, target: tuple[int, int], since: float, since_ms: int) -> None:
+        """The new cell's neighbours from the readings made there (see ``Proximity.fresh``):
+        a fresh reading marks or clears the neighbour, a stale one tells nothing."""
+        prox = self.proximity
+        for a in range(N_DIRECTIONS):
+            if prox.fresh(a, since, since_ms):
+                c = neighbour_cell(target[0], target[1], a)
+                if prox.blocked[a]:
+                    self.sensed_blocked.add(c)
+                else:
+                    self.sensed_blocked.discard(c)  # dynamic obstacles move away too
+
+    def _arrived_outcome(
+        self, target: tuple[int, int], from_cell: tuple[int, int], retries: int
+    ) -> CellOutcome:
+        return CellOutcome(
+            target, target != from_cell, False, list(self._dets_by_cell.get(target, ())),
+            self._neighbours(target), 0.0, retries, "", True,
+        )  # fmt: skip
+
+    def _stay(
+        self, cell: tuple[int, int], retries: int, reason: str, blocked: bool = True
+    ) -> CellOutcome:
+        return CellOutcome(
+            cell, False, blocked, [], self._neighbours(cell), 0.0, retries, reason, True
+        )
+
+    def _no_arrival(
+        self,
+        target: tuple[int, int],
+        from_cell: tuple[int, int],
+        retries: int,
+        timeout: float,
+        moved_pos: bool,
+    ) -> CellOutcome | None:
+        """After the resends without an arrival: the step's outcome (see the module
+        docstring, point 4), or None when the vehicle is nearest the target (arrived)."""
+        p = self.position_ned
+        if p is None or not moved_pos:
+            # no position since the last resend either: the outcome is unknown (a link going
+            # down), not "no progress"; the flight settles it once the link is back
+            raise LinkLost(
+                f"no position from the vehicle on {self.link.url} for "
+                f"{timeout * (retries + 1):.1f} s while flying to cell {target}"
+            )
+        where = self.geo.ned_to_cell(p[0], p[1])
+        if where == from_cell and where != target:
+            # nothing happened (e.g. every setpoint lost): no move, but no obstacle either
+            return self._stay(from_cell, retries, "no_progress", blocked=False)
+        if where != target:
+            raise BridgeError(
+                f"the vehicle did not reach cell {target} after {retries} resends; it is "
+                f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)"
+            )
+        return None
 
     def _neighbours(self, cell: tuple[int, int]) -> list[bool]:
         out = []
@@ -278,38 +591,12 @@ class Vehicle(VehicleTelemetry):
         self.custom_mode: int = int(hb.custom_mode)
         self.base_mode: int = int(hb.base_mode)
         self.autopilot_id: int = int(hb.autopilot)
-        self.position_ned: tuple[float, float, float] | None = None  # mission frame
-        # mission-frame NED of the vehicle's local-frame origin (its EKF origin)
-        self.local_offset: tuple[float, float] = (0.0, 0.0)
-        self.local_offset_source: str | None = None
-        self._pos_count = 0
+        self._init_telemetry(known_blocked)
         self._last_rx = time.monotonic()  # the latest packet of any kind from the vehicle
-        self._pos_time = 0.0  # receive time (batch) of the latest position
-        self._raw_local: tuple[float, float, float] | None = None  # as the vehicle sent it
-        self.yaw_rad: float | None = None
-        self.battery_pct: int | None = None
-        self.proximity = Proximity(geo.cell_m, geo.heading_deg)
         self._acks: dict[int, Any] = {}
-        self._blocked_events = 0
-        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=20)
-        # grid state
-        self.altitude_m: float | None = None
-        self.cell: tuple[int, int] | None = None
-        self.known_blocked: set[tuple[int, int]] = set(map(tuple, known_blocked))
-        self.sensed_blocked: set[tuple[int, int]] = set()
-        self._dets_by_cell: dict[tuple[int, int], list[int]] = {}
-        self.found: dict[int, tuple[int, int]] = {}  # patient id -> cell of first detection
-        self._pending_dets: list[int] = []  # detections of the datagram being dispatched
         self._sense_kinds: set[int] = set()  # message ids of the proximity sensors heard
-        # counters
-        self.setpoints_sent = 0
-        self.retries = 0
-        self.gate_refusals: dict[str, int] = {}
-        self.vehicle_refusals = 0
-        self.ignored_msgs = 0
-        self.detection_msgs = 0
+        # counters (the shared ones are in _init_telemetry)
         self.rtt_s: float | None = None  # the slowest clean COMMAND_ACK round trip so far
-        self.detections_elsewhere = 0  # a found patient reported at another cell: ignored
         self.setpoint_keepalives = 0  # setpoint repeats while waiting for an arrival
         self.sense_requests = 0  # REQUEST_MESSAGEs for senses missing after an arrival
         self.link_lost_in_step = 0  # steps given up because the heartbeat went stale
@@ -326,6 +613,7 @@ class Vehicle(VehicleTelemetry):
             "SYS_STATUS": self._on_sys_status,
             "HOME_POSITION": self._on_home_position,
             "GPS_GLOBAL_ORIGIN": self._on_global_origin,
+            "EXTENDED_SYS_STATE": self._on_extended_sys_state,
         }
         link.on_message = self._on_message
         link.on_datagram_end = self._on_datagram_end
@@ -368,6 +656,9 @@ class Vehicle(VehicleTelemetry):
             "setpoint_keepalives": self.setpoint_keepalives,
             "sense_requests": self.sense_requests,
             "link_lost_in_step": self.link_lost_in_step,
+            "mode_changes_by_vehicle": self.mode_changes_by_vehicle,
+            "stream_paused_by_mode": self.keepalive.paused_by_mode,
+            "reordered_senses": self.proximity.reordered,
         }
 
     def time_boot_ms(self) -> int:
@@ -389,11 +680,6 @@ class Vehicle(VehicleTelemetry):
             return
         h(msg)
 
-    def _on_heartbeat(self, msg: Any) -> None:
-        if msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
-            self.custom_mode = int(msg.custom_mode)
-            self.base_mode = int(msg.base_mode)
-
     def _on_local_position(self, msg: Any) -> None:
         if self.settings.setpoint_frame == "local":
             if not (math.isfinite(msg.x) and math.isfinite(msg.y) and math.isfinite(msg.z)):
@@ -403,23 +689,7 @@ class Vehicle(VehicleTelemetry):
             self.position_ned = (msg.x + dn, msg.y + de, msg.z)
             self._pos_count += 1
             self._pos_time = self.link.batch_time
-
-    def _set_offset(self, north: float, east: float, source: str) -> None:
-        if not (self.settings.use_home_offset and self.settings.setpoint_frame == "local"):
-            return
-        # below lat/lon resolution (1e-7 deg ~ 1.1 cm) an offset is rounding noise
-        dn = north if abs(north) >= 0.05 else 0.0
-        de = east if abs(east) >= 0.05 else 0.0
-        self.local_offset = (dn, de)
-        self.local_offset_source = source
-        if self._raw_local is not None:  # the last position, in the newly placed frame
-            x, y, z = self._raw_local
-            self.position_ned = (x + dn, y + de, z)
-
-    def to_vehicle_ne(self, north: float, east: float) -> tuple[float, float]:
-        """Mission-frame (north, east) -> the vehicle's LOCAL_NED frame."""
-        dn, de = self.local_offset
-        return (north - dn, east - de)
+            self._note_position(msg.x + dn, msg.y + de, int(msg.time_boot_ms))
 
     def _on_global_position(self, msg: Any) -> None:
         if self.settings.setpoint_frame == "global":
@@ -427,43 +697,11 @@ class Vehicle(VehicleTelemetry):
             self.position_ned = (n, e, -msg.relative_alt * 1e-3)
             self._pos_count += 1
             self._pos_time = self.link.batch_time
+            self._note_position(n, e, int(msg.time_boot_ms))
 
     def _on_proximity(self, msg: Any) -> None:
         self._sense_kinds.add(int(msg.get_msgId()))
-        self.proximity.update(
-            msg, self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad, self.link.batch_time
-        )
-
-    def _on_named_value_int(self, msg: Any) -> None:
-        pid = parse_detection(msg, self.settings.detector_component)
-        if pid is None:
-            return
-        self.detection_msgs += 1
-        # placed once the whole datagram is in: a position after it in the same datagram
-        # (the arrival bundle) is where the vehicle was when it saw the patient
-        self._pending_dets.append(pid)
-
-    def _on_datagram_end(self) -> None:
-        if not self._pending_dets:
-            return
-        pids, self._pending_dets = self._pending_dets, []
-        cell = self._reported_cell()
-        if cell is None:
-            return  # no position yet: nowhere to put it (the detector repeats at 2 Hz)
-        for pid in pids:
-            where = self.found.get(pid)
-            if where is not None and where != cell:
-                self.detections_elsewhere += 1  # e.g. a reordered late repeat
-                continue
-            self._record_detection(cell, pid)
-
-    def _reported_cell(self) -> tuple[int, int] | None:
-        """The grid cell of the vehicle's latest position report (None: none, off the grid)."""
-        p = self.position_ned
-        if p is None:
-            return None
-        c = self.geo.ned_to_cell(p[0], p[1])
-        return c if self.geo.in_grid(*c) else None
+        super()._on_proximity(msg)
 
     def _on_command_ack(self, msg: Any) -> None:
         # an ACK addressed to another GCS on a shared link is not ours (0 = not filled in)
@@ -486,11 +724,7 @@ class Vehicle(VehicleTelemetry):
                 )
             self.keepalive.kick()
             self.link.recv_batch(min(deadline - now, 0.1))
-
-    def _recent_text_hint(self, window_s: float = 5.0) -> str:
-        now = time.monotonic()
-        texts = [t for (ts, _sev, t) in self.statustexts if now - ts <= window_s]
-        return f" (vehicle says: {texts[-1]})" if texts else ""
+            self._check_mode(f"waiting for {what}")
 
     def wait_position(self) -> tuple[float, float, float]:
         kind = (
@@ -522,7 +756,20 @@ class Vehicle(VehicleTelemetry):
     # -- sending --------------------------------------------------------------------------------
 
     def send(self, msg: Any) -> None:
+        """Any message to the vehicle; a DO_SET_MODE (ours, or the flight's link-loss action)
+        tells the mode watch which mode the bridge asked for."""
+        if msg.get_msgId() == COMMAND_LONG_ID and msg.command == MAV_CMD_DO_SET_MODE:
+            self.expect_mode(self.flavour.custom_mode_of(msg.param1, msg.param2, msg.param3))
         self.link.send(msg)
+
+    def airborne(self, ground_alt_m: float | None = None) -> bool:
+        """Whether the vehicle is flying or taking off: EXTENDED_SYS_STATE says IN_AIR or
+        TAKEOFF, or it is ``AIRBORNE_CLIMB_M`` above ``ground_alt_m`` (default: its home)."""
+        if self.landed_state in (MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_TAKEOFF):
+            return True
+        p = self.position_ned
+        base = 0.0 if ground_alt_m is None else ground_alt_m
+        return p is not None and -p[2] - base > AIRBORNE_CLIMB_M
 
     def command(self, command: int, *params: float) -> Any:
         """COMMAND_LONG to the autopilot; returns the ACCEPTED COMMAND_ACK.
@@ -561,9 +808,12 @@ class Vehicle(VehicleTelemetry):
                         continue
                     if ack.result == 1:
                         break  # TEMPORARILY_REJECTED: try again
-                    raise BridgeError(
+                    raise CommandRefused(
                         f"autopilot refused {name}: "
-                        f"{_RESULT_NAMES.get(ack.result, ack.result)}{self._recent_text_hint()}"
+                        f"{_RESULT_NAMES.get(ack.result, ack.result)}{self._recent_text_hint()}",
+                        command=command,
+                        result=int(ack.result),
+                        attempt=attempt,
                     )
                 now = time.monotonic()
                 if now >= deadline:
@@ -591,23 +841,6 @@ class Vehicle(VehicleTelemetry):
 
     # -- the planner's API ----------------------------------------------------------------------
 
-    def set_known_blocked(self, cells: Iterable[tuple[int, int]]) -> None:
-        """Obstacles known before flight (the mission's known map)."""
-        self.known_blocked = {tuple(c) for c in cells}  # type: ignore[misc]
-
-    def restore(
-        self,
-        sensed_blocked: Iterable[tuple[int, int]] = (),
-        detections: Iterable[tuple[tuple[int, int], int]] = (),
-    ) -> None:
-        """What an earlier connection of the same flight knew (``planner fly --resume``): the
-        cells sensed blocked (gate and ``neighbours_blocked``) and the finds as ``(cell,
-        patient id)`` pairs (so the patient stays with its cell, see the module docstring)."""
-        for c in sensed_blocked:
-            self.sensed_blocked.add((int(c[0]), int(c[1])))
-        for cell, pid in detections:
-            self._record_detection((int(cell[0]), int(cell[1])), int(pid))
-
     def prepare(self, altitude_m: float) -> None:
         """Bring the vehicle to a flyable state at ``altitude_m`` and centre it on its cell."""
         if not (math.isfinite(altitude_m) and altitude_m > 0):
@@ -621,6 +854,7 @@ class Vehicle(VehicleTelemetry):
             raise BridgeError(NOT_ARMED_MESSAGE)  # before any command goes out
         self.altitude_m = float(altitude_m)
         self.keepalive.kick()
+        self._forget_mode()  # taking control (back) deliberately, from whatever mode it is in
         self._locate_local_frame()
         self.flavour.prepare(self.altitude_m, self.arm)
         assert self.position_ned is not None
@@ -668,32 +902,11 @@ class Vehicle(VehicleTelemetry):
             raise BridgeError("call prepare() before goto_cell()")
         self.keepalive.kick()
         self.link.recv_batch(0.0)
-        cur = self.cell
-        gate = check_setpoint(
-            self.geo,
-            self.safety,
-            x,
-            y,
-            self.altitude_m,
-            self.known_blocked,
-            self.sensed_blocked,
-            cur,
-            self.settings.adjacent_only,
-        )
-        if not gate.allowed:
-            self.gate_refusals[gate.reason] = self.gate_refusals.get(gate.reason, 0) + 1
-            return CellOutcome(
-                cur,
-                False,
-                True,
-                [],
-                self._neighbours(cur),
-                time.perf_counter() - t0,
-                0,
-                gate.reason,
-                False,
-            )
-        out = self._fly((int(x), int(y)), from_cell=cur)
+        self._check_mode_before_step()
+        bump = self._gate(x, y, t0)
+        if bump is not None:
+            return bump
+        out = self._fly((int(x), int(y)), from_cell=self.cell)
         out.elapsed_s = time.perf_counter() - t0
         return out
 
@@ -726,6 +939,7 @@ class Vehicle(VehicleTelemetry):
         pos_before = self._pos_count
         recv = self.link.recv_batch
         keepalive = self.keepalive
+        self._arrive_at, self._arrive_ms = (n, e, radius2), None
         t_send = time.monotonic()
         self.flavour.send_setpoint(n, e, d, yaw)
         self.setpoints_sent += 1
@@ -733,131 +947,115 @@ class Vehicle(VehicleTelemetry):
         next_repeat = t_send + repeat
         t_retry = t_send
         arrived = refused = False
-        while True:
-            p = self.position_ned
-            if (
-                self._pos_count != pos_before
-                and p is not None
-                and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
-            ):
-                arrived = True
-                break
-            if self._blocked_events != blocked_before:
-                refused = True
-                break
-            now = time.monotonic()
-            # silent (no heartbeat, no telemetry) that long: the link is gone, say so now, not
-            # after every resend (the flight rides it out). A lossy link that still carries
-            # telemetry is left to the flight's heartbeat watch between steps
-            heard = max(self.link.last_vehicle_heartbeat, self._last_rx)
-            hb_stale = heard + lost_after
-            if now >= hb_stale:
-                self.link_lost_in_step += 1
-                raise LinkLost(
-                    f"no heartbeat from the vehicle on {self.link.url} for "
-                    f"{now - self.link.last_vehicle_heartbeat:.1f} s (nothing else either) "
-                    f"while flying to cell {target}"
-                )
-            if now >= deadline:
-                if retries >= s.max_retries:
+        try:
+            while True:
+                p = self.position_ned
+                if (
+                    self._pos_count != pos_before
+                    and p is not None
+                    and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
+                ):
+                    arrived = True
                     break
-                retries += 1
-                self.retries += 1
-                self.keepalive.kick()
-                self.flavour.send_setpoint(n, e, d, yaw)
-                self.setpoints_sent += 1
-                t_retry = now
-                deadline = now + timeout
-                next_repeat = now + repeat
-                continue
-            if now >= next_repeat:
-                # a lost setpoint or arrival bundle costs one repeat, not a whole timeout (the
-                # vehicle ignores a repeat of its target; the instant mock re-sends its senses)
-                self.flavour.send_setpoint(n, e, d, yaw)
-                self.setpoint_keepalives += 1
-                next_repeat = now + repeat
-            keepalive.last_kick = now  # inside a bridge call the planner is not stalled
-            recv(min(deadline, next_repeat, hb_stale) - now)
+                if self._blocked_events != blocked_before:
+                    refused = True
+                    break
+                self._check_mode(f"flying to cell {target}")  # never repeat a setpoint then
+                now = time.monotonic()
+                # silent (no heartbeat, no telemetry) that long: the link is gone, say so now, not
+                # after every resend (the flight rides it out). A lossy link that still carries
+                # telemetry is left to the flight's heartbeat watch between steps
+                heard = max(self.link.last_vehicle_heartbeat, self._last_rx)
+                hb_stale = heard + lost_after
+                if now >= hb_stale:
+                    self.link_lost_in_step += 1
+                    raise LinkLost(
+                        f"no heartbeat from the vehicle on {self.link.url} for "
+                        f"{now - self.link.last_vehicle_heartbeat:.1f} s (nothing else either) "
+                        f"while flying to cell {target}"
+                    )
+                if now >= deadline:
+                    if retries >= s.max_retries:
+                        break
+                    retries += 1
+                    self.retries += 1
+                    self.keepalive.kick()
+                    self.flavour.send_setpoint(n, e, d, yaw)
+                    self.setpoints_sent += 1
+                    t_retry = now
+                    deadline = now + timeout
+                    next_repeat = now + repeat
+                    continue
+                if now >= next_repeat:
+                    # a lost setpoint or arrival bundle costs one repeat, not a whole timeout (the
+                    # vehicle ignores a repeat of its target; the instant mock re-sends its senses)
+                    self.flavour.send_setpoint(n, e, d, yaw)
+                    self.setpoint_keepalives += 1
+                    next_repeat = now + repeat
+                keepalive.last_kick = now  # inside a bridge call the planner is not stalled
+                recv(min(deadline, next_repeat, hb_stale) - now)
+        finally:
+            self._arrive_at = None
         if refused:
             self.vehicle_refusals += 1
             self.sensed_blocked.add(target)
             return self._stay(from_cell, retries, "vehicle_refused")
         if not arrived:
-            p = self.position_ned
-            # no position since the last resend either: the outcome is unknown (a link going
-            # down), not "no progress"; the flight settles it once the link is back
-            if p is None or self._pos_count == pos_before or self._pos_time < t_retry:
-                raise LinkLost(
-                    f"no position from the vehicle on {self.link.url} for "
-                    f"{timeout * (retries + 1):.1f} s while flying to cell {target}"
-                )
-            where = self.geo.ned_to_cell(p[0], p[1])
-            if where == from_cell and where != target:
-                # nothing happened (e.g. every setpoint lost): no move, but no obstacle either
-                return self._stay(from_cell, retries, "no_progress", blocked=False)
-            if where != target:
-                raise BridgeError(
-                    f"the vehicle did not reach cell {target} after {retries} resends; it is "
-                    f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)"
-                )
+            moved_pos = self._pos_count != pos_before and self._pos_time >= t_retry
+            early = self._no_arrival(target, from_cell, retries, timeout, moved_pos)
+            if early is not None:
+                return early
         # arrived: take the senses of the new cell. The instant mock sends them just before
-        # its arrival position, so everything since the setpoint counts. A moving vehicle is
-        # "arrived" at the acceptance radius, still short of the centre: readings count from
-        # the first position near the centre (or after approach_s, at most).
-        since = t_send
+        # its arrival position, so everything since the setpoint counts (by the vehicle's
+        # clock: since the arrival position, when it stamps its messages). A moving vehicle
+        # is "arrived" at the acceptance radius, still short of the centre: readings count
+        # from the first position near the centre (or after approach_s, at most).
+        since, since_ms = t_send, (self._arrive_ms or 0) if arrived else 0
         if arrived and not math.isinf(s.speed_mps):
-            since = self._wait_centre(n, e)
+            since, since_ms = self._wait_centre(n, e)
         if s.settle_s > 0:
             self.wait_quietly(s.settle_s)
-        if self.proximity.stale(since):
-            self._wait_senses(since, every, (n, e, d, yaw))
+        if self.proximity.stale(since, since_ms):
+            self._wait_senses(since, since_ms, every, (n, e, d, yaw))
         self.cell = target
-        fresh = [self.proximity.stamp[a] >= since for a in range(N_DIRECTIONS)]
-        for a in range(N_DIRECTIONS):
-            if fresh[a]:
-                c = neighbour_cell(target[0], target[1], a)
-                if self.proximity.blocked[a]:
-                    self.sensed_blocked.add(c)
-                else:
-                    self.sensed_blocked.discard(c)  # dynamic obstacles move away too
-        return CellOutcome(
-            target,
-            target != from_cell,
-            False,
-            list(self._dets_by_cell.get(target, ())),
-            self._neighbours(target),
-            0.0,
-            retries,
-            "",
-            True,
-        )
+        self._take_senses(target, since, since_ms)
+        return self._arrived_outcome(target, from_cell, retries)
 
-    def _wait_centre(self, n: float, e: float) -> float:
+    def _wait_centre(self, n: float, e: float) -> tuple[float, int]:
+        """(receive time, vehicle clock) of the first position near the centre, or of now
+        after approach_s."""
         s = self.settings
         r2 = (s.centre_frac * self.geo.cell_m) ** 2
         end = time.monotonic() + s.approach_s(self.geo.cell_m)
         while True:
             p = self.position_ned
             if p is not None and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= r2:
-                return self._pos_time
+                return self._pos_time, self._pos_boot_ms
             now = time.monotonic()
             if now >= end:
-                return now
+                return now, self._pos_boot_ms
             self.keepalive.last_kick = now
             self.link.recv_batch(end - now)
+            self._check_mode("centring on the cell")
 
     def _wait_senses(
-        self, since: float, every: float, setpoint: tuple[float, float, float, float]
+        self,
+        since: float,
+        since_ms: int,
+        every: float,
+        setpoint: tuple[float, float, float, float],
     ) -> None:
-        """Wait (at most ``sense_timeout_s``) for directions with a sensor but no reading since
-        ``since``, asking for them every ``every`` s: their arrival bundle may have been lost.
-        An instant vehicle (the mock) is asked with its setpoint again (it re-sends the arrival
-        bundle, in order); a moving one with MAV_CMD_REQUEST_MESSAGE, not at once (it may be
-        short of the centre, where it reports)."""
+        """Wait (at most ``sense_timeout_s``) for directions with a sensor but no reading made
+        since the arrival (``since``/``since_ms``, see ``Proximity.fresh``), asking for them
+        every ``every`` s: their arrival bundle may have been lost, or only readings made at
+        the old cell arrived. An instant vehicle (the mock) is asked with its setpoint again
+        (it re-sends the arrival bundle, in order); a moving one with MAV_CMD_REQUEST_MESSAGE,
+        not at once (it may be short of the centre, where it reports)."""
         instant = math.isinf(self.settings.speed_mps)
         end = time.monotonic() + self.settings.sense_timeout_s
         next_ask = time.monotonic() + ((0.0 if instant else every) if every > 0 else math.inf)
-        while self.proximity.stale(since) and (now := time.monotonic()) < end:
+        while self.proximity.stale(since, since_ms) and (now := time.monotonic()) < end:
+            self._check_mode("waiting for the senses of the new cell")
             if now >= next_ask:
                 if instant:
                     self.flavour.send_setpoint(*setpoint)
@@ -885,13 +1083,6 @@ class Vehicle(VehicleTelemetry):
                 0,
                 0,
             )
-        )
-
-    def _stay(
-        self, cell: tuple[int, int], retries: int, reason: str, blocked: bool = True
-    ) -> CellOutcome:
-        return CellOutcome(
-            cell, False, blocked, [], self._neighbours(cell), 0.0, retries, reason, True
         )
 
     def sense(self) -> SenseReport:

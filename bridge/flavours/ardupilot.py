@@ -19,9 +19,10 @@ Modes: heartbeat ``custom_mode`` is the Copter mode number (GUIDED 4, LOITER 5, 
 from __future__ import annotations
 
 import math
+import time
 from typing import Any, ClassVar
 
-from bridge.errors import BridgeError
+from bridge.errors import BridgeError, CommandRefused
 from bridge.flavours.base import NOT_ARMED_MESSAGE, Flavour, climb_timeout_s
 from bridge.mavlink import mavlink
 
@@ -102,12 +103,31 @@ class ArduPilot(Flavour):
         # position targets never time out: replace the last one by the current position
         h = self.host
         p = h.position_ned
-        if p is None or h.altitude_m is None or h.custom_mode != self.modes["GUIDED"]:
-            return
+        if p is None or h.altitude_m is None or not h.in_setpoint_mode:
+            return  # not in the GUIDED the bridge set (a pilot took over): leave it alone
         self.stall_holds += 1
         self.send_setpoint(p[0], p[1], -h.altitude_m, h.geo.yaw_rad)
 
     stall_holds = 0
+    takeoff_refusals_in_air = 0  # refused resends of a take-off already under way
+
+    def _takeoff(self, altitude_m: float, alt_now: float) -> None:
+        """MAV_CMD_NAV_TAKEOFF. ArduPilot takes off only from the ground: when the first ACK is
+        lost, the resend is refused (FAILED) because the vehicle already climbs. A refusal
+        with the vehicle airborne (EXTENDED_SYS_STATE, or climbing since) is that case."""
+        h = self.host
+        try:
+            h.command(
+                mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0, float(altitude_m)
+            )
+        except CommandRefused:
+            # the climb may show only a moment later: give it one command timeout
+            end = time.monotonic() + max(h.settings.command_timeout_s, 0.5)
+            while not h.airborne(alt_now) and (now := time.monotonic()) < end:
+                h.pump(end - now)
+            if not h.airborne(alt_now):
+                raise
+            self.takeoff_refusals_in_air += 1
 
     def prepare(self, altitude_m: float, arm: bool) -> None:
         h = self.host
@@ -121,9 +141,7 @@ class ArduPilot(Flavour):
         if abs(alt_now - altitude_m) <= tol:
             return
         if alt_now < ON_GROUND_M:
-            h.command(
-                mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0, float(altitude_m)
-            )
+            self._takeoff(altitude_m, alt_now)
         else:
             # already flying: takeoff would be refused; climb or descend with a setpoint
             self.send_setpoint(n, e, -altitude_m, h.geo.yaw_rad)

@@ -48,11 +48,16 @@ class Flavour:
         """(param1, param2, param3) of MAV_CMD_DO_SET_MODE for a mode."""
         return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(self.modes[mode]), 0.0)
 
+    def custom_mode_of(self, param1: float, param2: float, param3: float) -> int:
+        """The heartbeat ``custom_mode`` a MAV_CMD_DO_SET_MODE with these params asks for."""
+        return int(param2)
+
     def set_mode(self, mode: str, timeout_s: float = 3.0) -> None:
         """Command a mode (DO_SET_MODE, ACKed) and wait for the heartbeat to report it: clients
         must not trust the ACK alone (see MAVLINK.md)."""
         want = self.modes[mode]
         if self.host.custom_mode == want:
+            self.host.expect_mode(want)  # already in it: still the mode the bridge wants
             return
         p1, p2, p3 = self.set_mode_params(mode)
         self.host.command(mavlink.MAV_CMD_DO_SET_MODE, p1, p2, p3)
@@ -129,6 +134,7 @@ class KeepAlive(threading.Thread):
         self.last_kick = time.monotonic()
         self.sent_setpoints = 0
         self.paused_by_watchdog = 0  # periods skipped because the planner was silent
+        self.paused_by_mode = 0  # periods skipped: the vehicle left the setpoint mode itself
         self.stalls = 0  # times the planner went silent for watchdog_s
         self._stalled = False
 
@@ -155,6 +161,11 @@ class KeepAlive(threading.Thread):
                     target = self._target
                 if target is None:
                     self._check_stall(now)
+                    continue
+                if getattr(self.host, "_mode_left", False):
+                    # a pilot or the vehicle's failsafe took over: never re-command it (only
+                    # prepare() takes control back)
+                    self.paused_by_mode += 1
                     continue
                 if self.watchdog_s is not None and now - self.last_kick > self.watchdog_s:
                     self.paused_by_watchdog += 1

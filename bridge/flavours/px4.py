@@ -69,6 +69,9 @@ class PX4(Flavour):
         )
         return (float(base), float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF))
 
+    def custom_mode_of(self, param1: float, param2: float, param3: float) -> int:
+        return px4_mode(int(param2), int(param3))
+
     def setpoint_message(self, north: float, east: float, down: float, yaw_rad: float) -> Any:
         h = self.host
         ln, le = h.to_vehicle_ne(north, east)  # mission frame -> vehicle's local frame
