@@ -9,7 +9,8 @@ child (``python -m fuzz.run --child NAME ...``) and the parent reads libFuzzer's
 planner, fuzz) as it imports them, so libFuzzer sees their branch coverage. Each run works in
 ``fuzz/results/<stamp>/<target>/``: a copy of the seed corpus (fuzz/make_corpus.py), the inputs
 libFuzzer adds to it, ``fuzz.log`` (its stderr) and ``crash-*`` reproducers. Exit status 1 if
-any target crashed. Replay a reproducer: ``python -m fuzz.run --target NAME --reproduce FILE``.
+any target crashed. Replay a reproducer: ``python -m fuzz.run --target NAME --reproduce FILE``;
+``--skip-known`` fuzzes past the crashes already reported (fuzz/crashes/README.md).
 """
 
 from __future__ import annotations
@@ -70,8 +71,10 @@ def _target_fn(name: str) -> Any:
                 raise RuntimeError("deliberate crash (fuzz harness self-test)")
 
         return crashes_on_a_byte
-    from fuzz.targets import TARGETS
+    from fuzz.targets import TARGETS, skipping_known
 
+    if os.environ.get("QP_FUZZ_SKIP_KNOWN") == "1":
+        return skipping_known(name, TARGETS[name])
     return TARGETS[name]
 
 
@@ -95,6 +98,7 @@ def run_target(
     max_time: float | None = None,
     seed: int | None = None,
     corpus: Path | None = None,
+    skip_known: bool = False,
 ) -> dict[str, Any]:
     """Fuzz one target in a child process; figures as :func:`parse_libfuzzer` gives them plus
     ``seconds`` (wall) and ``log``."""
@@ -119,15 +123,26 @@ def run_target(
         flags.append(f"-seed={seed}")
     cmd = [sys.executable, "-m", "fuzz.run", "--child", name, "--", *flags, str(live)]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env["QP_FUZZ_SKIP_KNOWN"] = "1" if skip_known else "0"
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, errors="replace")
+    # one stream, in order: atheris prints the Python traceback on stdout, libFuzzer on stderr
+    proc = subprocess.run(
+        cmd,
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        errors="replace",
+    )
     seconds = time.monotonic() - t0
-    (workdir / "fuzz.log").write_text(proc.stderr)
-    res = parse_libfuzzer(proc.stderr, proc.returncode)
+    log = proc.stdout
+    (workdir / "fuzz.log").write_text(log)
+    res = parse_libfuzzer(log, proc.returncode)
     res.update(target=name, seconds=round(seconds, 1), log=str(workdir / "fuzz.log"))
     if res["crashes"]:
-        tb = proc.stderr.split("=== Uncaught Python exception: ===", 1)
-        res["traceback"] = tb[1].strip()[:4000] if len(tb) == 2 else proc.stderr[-4000:]
+        tb = log.split("=== Uncaught Python exception: ===", 1)
+        res["traceback"] = tb[1].strip()[:4000] if len(tb) == 2 else log[-4000:]
     return res
 
 
@@ -161,6 +176,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     ap.add_argument("--results", type=Path, default=HERE / "results")
     ap.add_argument("--reproduce", type=Path, default=None, help="replay one input, no atheris")
+    ap.add_argument(
+        "--skip-known",
+        action="store_true",
+        help="treat the reported, unfixed crashes (fuzz/crashes/README.md) as clean",
+    )
     args = ap.parse_args(argv)
     names = list(TARGETS) if args.target == "all" else [args.target]
     for n in names:
@@ -178,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     make_corpus(seeds, names)
     results = []
     for n in names:
-        r = run_target(n, out / n, args.runs, args.max_time, args.seed, seeds / n)
+        r = run_target(n, out / n, args.runs, args.max_time, args.seed, seeds / n, args.skip_known)
         results.append(r)
         if not args.json:
             cov = f" cov {r['cov']} ft {r['ft']}" if r["cov"] is not None else ""

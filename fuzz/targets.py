@@ -490,7 +490,8 @@ def fuzz_knowledge_arrays(data: bytes) -> None:
         elif op == 2 and k in arrays and arrays[k].size:  # one value changed
             a = arrays[k].copy()
             if a.dtype.kind in "iu":
-                a.flat[f.ConsumeIntInRange(0, a.size - 1)] = f.ConsumeInt(2)
+                j = f.ConsumeIntInRange(0, a.size - 1)
+                a.flat[j] = np.array(f.ConsumeInt(2)).astype(a.dtype)  # wraps, as on disk
                 arrays[k] = a
         else:
             arrays[k] = _random_array(f)
@@ -535,6 +536,43 @@ def fuzz_checkpoint_resealed(data: bytes) -> None:
     fuzz_checkpoint(reseal(data))
 
 
+# Crashes found and reported, not yet fixed (fuzz/crashes/README.md): code we do not own. A
+# crash whose innermost project frame is in this file is "known" for that target; tests xfail
+# on known crashes only, and `fuzz.run --skip-known` fuzzes past them to look for new ones.
+KNOWN_BUGS: dict[str, str] = {
+    "knowledge_file": "planner/knowledge.py",
+    "knowledge_arrays": "planner/knowledge.py",
+}
+
+
+def is_known_bug(name: str, exc: BaseException) -> bool:
+    """Whether ``exc`` (raised by target ``name``) is one of the reported, unfixed crashes."""
+    where = KNOWN_BUGS.get(name)
+    if where is None or isinstance(exc, AssertionError):
+        return False
+    tb = exc.__traceback__
+    last = None
+    while tb is not None:
+        f = tb.tb_frame.f_code.co_filename.replace(os.sep, "/")
+        if "/fuzz/" not in f and f.startswith(str(ROOT).replace(os.sep, "/")):
+            last = f
+        tb = tb.tb_next
+    return last is not None and last.endswith(where)
+
+
+def skipping_known(name: str, fn: Callable[[bytes], None]) -> Callable[[bytes], None]:
+    """``fn`` with the known crashes of ``name`` treated as clean outcomes."""
+
+    def wrapped(data: bytes) -> None:
+        try:
+            fn(data)
+        except Exception as exc:
+            if not is_known_bug(name, exc):
+                raise
+
+    return wrapped
+
+
 TARGETS: dict[str, Callable[[bytes], None]] = {
     "bridge_datagram": fuzz_bridge_datagram,
     "bridge_stream": fuzz_bridge_stream,
@@ -552,4 +590,4 @@ TARGETS: dict[str, Callable[[bytes], None]] = {
     "checkpoint_resealed": fuzz_checkpoint_resealed,
 }
 
-__all__ = ["TARGETS", "TlogWriter", "pack_chunks", "reseal", "split_chunks"]
+__all__ = ["KNOWN_BUGS", "TARGETS", "TlogWriter", "pack_chunks", "reseal", "split_chunks"]
