@@ -101,8 +101,8 @@ _AUTOPILOT_ONLY = frozenset(
         "EXTENDED_SYS_STATE",
     }
 )
-# a heartbeat of the mode before a change, this soon after the change showed, was overtaken on
-# the link (reordering): no mode change by the vehicle
+# a heartbeat sent (packet sequence) before the one that showed the bridge's mode, arriving
+# this soon after it, was overtaken on the link (reordering): no mode change by the vehicle
 _LATE_HEARTBEAT_S = 1.0
 MAV_CMD_DO_SET_MODE = 176
 COMMAND_LONG_ID = 76
@@ -230,8 +230,8 @@ class VehicleTelemetry:
         # mode watch: the mode the bridge last asked for, whether a heartbeat has shown it
         # since, and whether the vehicle then left the setpoint mode on its own
         self._mode_cmd: int | None = None
-        self._mode_prev: int | None = None
         self._mode_ok_at: float | None = None
+        self._mode_ok_seq: int | None = None  # packet sequence of the confirming heartbeat
         self._mode_left = False
         # counters
         self.setpoints_sent = 0
@@ -282,14 +282,14 @@ class VehicleTelemetry:
         """The bridge itself asks for ``custom_mode`` (any of its commands or the flight's
         link-loss action): a change to it is no mode change by the vehicle."""
         if custom_mode != self._mode_cmd:
-            self._mode_prev = self.custom_mode
             self._mode_cmd = custom_mode
             self._mode_ok_at = time.monotonic() if self.custom_mode == custom_mode else None
+            self._mode_ok_seq = None
         self._mode_left = False
 
     def _forget_mode(self) -> None:
         # prepare(): the bridge retakes control deliberately, whatever mode it finds
-        self._mode_cmd = self._mode_prev = self._mode_ok_at = None
+        self._mode_cmd = self._mode_ok_at = self._mode_ok_seq = None
         self._mode_left = False
 
     def _on_heartbeat(self, msg: Any) -> None:
@@ -302,14 +302,20 @@ class VehicleTelemetry:
         if want is None:
             return
         now = time.monotonic()
+        seq = int(msg.get_seq())
         if cm == want:
             if self._mode_ok_at is None:
-                self._mode_ok_at = now
+                self._mode_ok_at, self._mode_ok_seq = now, seq
             return
         if self._mode_ok_at is None or self._mode_left or want != self._setpoint_custom_mode():
             return  # not confirmed yet, already noticed, or a mode the bridge left itself
-        if cm == self._mode_prev and now - self._mode_ok_at < _LATE_HEARTBEAT_S:
-            return  # a heartbeat from before the change, overtaken on the link
+        ok_seq = self._mode_ok_seq
+        if (
+            ok_seq is not None
+            and now - self._mode_ok_at < _LATE_HEARTBEAT_S
+            and 0 < (ok_seq - seq) % 256 < 128
+        ):
+            return  # sent before the heartbeat that showed the change: overtaken on the link
         self._mode_left = True
         self.mode_changes_by_vehicle += 1
 

@@ -15,6 +15,7 @@ from bridge import (
     BridgeSettings,
     GeoFrame,
     LinkLost,
+    ModeChanged,
     SafetyLimits,
     connect_vehicle,
     read_tlog,
@@ -67,6 +68,23 @@ class FakeAutopilot(threading.Thread):
         self.commands = []
         self.detect_on_arrival = True
         self.repeat_on_setpoint = False  # the detector's repeat crosses each new setpoint
+        self.t0 = time.monotonic()
+        self.moves = 0
+        self.stamp = False  # time_boot_ms on positions and senses, as real autopilots do
+        self.stale_after_arrival = 0  # old-cell senses overtaken on the link: after arrival
+        self.stale_instead_of_senses = 0  # arrival senses lost, old-cell ones come instead
+        self.lose_takeoff_acks = 0  # NAV_TAKEOFF accepted but its ACK lost
+        self.in_air_refusals = 0  # take-offs refused because already flying (ArduPilot)
+
+    def boot_ms(self):
+        # a move takes time on a real vehicle: 100 ms of clock per cell (the fake is instant)
+        t = (time.monotonic() - self.t0) * 1000 + 100 * self.moves
+        return int(t) + 1 if self.stamp else 0
+
+    def pilot_mode(self, mode):
+        """A pilot flips the RC mode switch (or a second ground station sets a mode)."""
+        self.mode = mode
+        self.heartbeat()
 
     def send(self, msg, mav=None):
         mav = mav or self.mav
@@ -78,7 +96,7 @@ class FakeAutopilot(threading.Thread):
 
     def position(self):
         x, y = self.pos[0] - self.origin[0], self.pos[1] - self.origin[1]
-        self.send(self.mav.local_position_ned_encode(0, x, y, self.pos[2], 0, 0, 0))
+        self.send(self.mav.local_position_ned_encode(self.boot_ms(), x, y, self.pos[2], 0, 0, 0))
 
     def home(self):
         lat, lon, _ = GEO.ned_to_global(self.origin[0] + 3.0, self.origin[1] + 4.0)
@@ -97,14 +115,23 @@ class FakeAutopilot(threading.Thread):
             )
         )
 
-    def senses(self):
+    def sense_msgs(self, ms=None):
         x, y = GEO.ned_to_cell(self.pos[0], self.pos[1])
+        ms = self.boot_ms() if ms is None else ms
         dirs = ((0, (0, 1)), (2, (1, 0)), (4, (0, -1)), (6, (-1, 0)))
+        out = []
         for sid, (orient, (dx, dy)) in enumerate(dirs):
             c = (x + dx, y + dy)
             blocked = c in self.obstacles or not GEO.in_grid(*c)
             d = int(50 * CELL) if blocked else int(150 * CELL)
-            self.send(self.mav.distance_sensor_encode(0, 10, int(150 * CELL), d, 0, sid, orient, 0))
+            out.append(
+                self.mav.distance_sensor_encode(ms, 10, int(150 * CELL), d, 0, sid, orient, 0)
+            )
+        return out
+
+    def senses(self):
+        for m in self.sense_msgs():
+            self.send(m)
 
     def detect(self):
         # a real detector (its own component, its own packets) reports once above the patient
@@ -120,7 +147,8 @@ class FakeAutopilot(threading.Thread):
         if self.detect_on_arrival and pid is not None:
             data += self.det.named_value_int_encode(0, b"PATIENT", pid).pack(self.det)
         x, y = self.pos[0] - self.origin[0], self.pos[1] - self.origin[1]
-        data += self.mav.local_position_ned_encode(0, x, y, self.pos[2], 0, 0, 0).pack(self.mav)
+        pos = self.mav.local_position_ned_encode(self.boot_ms(), x, y, self.pos[2], 0, 0, 0)
+        data += pos.pack(self.mav)
         self.sock.sendto(data, ("127.0.0.1", self.port))
 
     def ack(self, cmd, result=0):
@@ -142,10 +170,18 @@ class FakeAutopilot(threading.Thread):
                 self.ack(400)
             elif m.command == 22:
                 ok = self.flavour == "ardupilot" and self.mode == 4 and self.armed
-                self.ack(22, 0 if ok else 2)
-                if ok:
+                if ok and self.pos[2] < -1.0:
+                    self.in_air_refusals += 1
+                    self.ack(22, 4)  # FAILED: ArduPilot takes off only from the ground
+                elif ok:
+                    if self.lose_takeoff_acks > 0:
+                        self.lose_takeoff_acks -= 1  # accepted, climbing, the ACK is lost
+                    else:
+                        self.ack(22, 0)
                     self.pos[2] = -m.param7
                     self.position()
+                else:
+                    self.ack(22, 2)
             elif m.command == 512 and int(m.param1) == 242:
                 self.ack(512)
                 self.home()
@@ -170,11 +206,24 @@ class FakeAutopilot(threading.Thread):
                 return
             if self.flavour == "px4" and not self.armed:
                 return
-            if self.repeat_on_setpoint and c != GEO.ned_to_cell(self.pos[0], self.pos[1]):
+            new_cell = c != GEO.ned_to_cell(self.pos[0], self.pos[1])
+            if self.repeat_on_setpoint and new_cell:
                 self.detect()  # still about the cell being left
+            # what the sensors said at the cell being left, made before the move
+            old = self.sense_msgs()
+            self.moves += new_cell
             self.pos = [mx, my, m.z]
-            self.senses()
+            if self.stale_instead_of_senses and new_cell:
+                self.stale_instead_of_senses -= 1
+                for s in old:  # the arrival's own senses are lost; the old ones arrive late
+                    self.send(s)
+            else:
+                self.senses()
             self.arrival_bundle()
+            if self.stale_after_arrival and new_cell:
+                self.stale_after_arrival -= 1
+                for s in old:  # overtaken on the link: they arrive after the arrival
+                    self.send(s)
 
     def run(self):
         last_hb = 0.0
@@ -580,3 +629,158 @@ def test_tlog_append(tmp_path):
         ap.stop()
     first, both = counts
     assert len(both) > len(first) > 0 and both[: len(first)] == first
+
+
+# -- stale senses (task: senses dated by the vehicle's clock) -----------------------------------
+
+
+@pytest.mark.parametrize("how", ["after_arrival", "instead_of_senses"])
+def test_stale_sense_from_the_old_cell_does_not_block_a_free_neighbour(flight, how):
+    """Under latency a DISTANCE_SENSOR made at the cell being left can reach the bridge after
+    the setpoint (even after the arrival): by the vehicle's clock it is older than the arrival
+    position, so it is no sense of the new cell. At (1, 1) the right-hand neighbour (2, 1) is an
+    obstacle; at (1, 2) the right-hand neighbour (2, 2) is free."""
+    v, ap, _ = flight
+    ap.stamp = True
+    v.prepare(20.0)
+    assert v.goto_cell(0, 1).moved
+    o = v.goto_cell(1, 1)
+    assert o.moved and o.neighbours_blocked[3] and (2, 1) in v.sensed_blocked
+    asked = v.sense_requests
+    if how == "after_arrival":
+        ap.stale_after_arrival = 1
+    else:
+        ap.stale_instead_of_senses = 1
+    o = v.goto_cell(1, 2)
+    v.wait_quietly(0.1)  # the late old-cell readings are in
+    assert o.moved and o.cell == (1, 2)
+    assert not o.neighbours_blocked[3] and (2, 2) not in v.sensed_blocked
+    assert not v.sense().neighbours_blocked[3]
+    if how == "instead_of_senses":
+        # only stale readings came: the bridge asked again and waited for real ones
+        assert v.sense_requests > asked
+    else:
+        assert v.proximity.reordered >= 1  # dropped: older than the reading held
+    assert v.goto_cell(2, 2).moved  # the gate lets the free cell through
+
+
+def test_unstamped_senses_keep_the_receive_time_rule(flight):
+    """A vehicle that does not stamp (time_boot_ms 0): senses received after the setpoint
+    count, as before."""
+    v, ap, _ = flight
+    v.prepare(20.0)
+    assert v.goto_cell(0, 1).moved
+    o = v.goto_cell(1, 1)
+    assert o.neighbours_blocked[3] and v.proximity.boot_ms == [0, 0, 0, 0]
+
+
+# -- ArduPilot: take-off ACK lost, the resend refused in the air ----------------------------------
+
+
+def test_ardupilot_takeoff_ack_lost_and_resend_refused_while_climbing():
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.lose_takeoff_acks = 1
+    ap.start()
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
+    )
+    try:
+        v.prepare(12.0)  # no "autopilot refused MAV_CMD_NAV_TAKEOFF: FAILED"
+        assert ap.in_air_refusals == 1 and v.flavour.takeoff_refusals_in_air == 1
+        assert v.cell == (0, 0) and v.position_ned[2] == pytest.approx(-12.0)
+        assert v.goto_cell(1, 0).moved
+    finally:
+        v.close()
+        ap.stop()
+
+
+def test_ardupilot_takeoff_refused_on_the_ground_still_raises():
+    port = free_port()
+    ap = FakeAutopilot(port, "ardupilot")
+    ap.start()
+    v = connect_vehicle(
+        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
+    )
+    try:
+        v.prepare(12.0)
+        ap.pos[2] = 0.0  # landed again, then a take-off the vehicle refuses on the ground
+        ap.mode = 5
+        ap.position()
+        v.wait_quietly(0.1)
+        v._forget_mode()
+        with pytest.raises(BridgeError, match="refused MAV_CMD_NAV_TAKEOFF: DENIED"):
+            v.flavour._takeoff(12.0, 0.0)
+    finally:
+        v.close()
+        ap.stop()
+
+
+# -- the mode watch: a pilot (or a failsafe) takes over, the bridge never fights it ------------
+
+
+def _pilot_mode(flavour):
+    return (4 << 16) | (3 << 24) if flavour == "px4" else 5  # PX4 HOLD, ArduPilot LOITER
+
+
+def test_mode_change_by_the_pilot_is_never_fought(flight):
+    v, ap, _ = flight
+    v.prepare(20.0)
+    assert v.in_setpoint_mode and v.mode_left_by_vehicle is None
+    assert v.goto_cell(1, 0).moved
+    ap.pilot_mode(_pilot_mode(ap.flavour))  # the RC switch
+    v.wait_quietly(0.1)
+    assert not v.in_setpoint_mode
+    want = "HOLD" if ap.flavour == "px4" else "LOITER"
+    assert v.mode_left_by_vehicle == want
+    n = ap.setpoints
+    with pytest.raises(ModeChanged) as ei:
+        v.goto_cell(2, 0)
+    assert ei.value.mode == want
+    time.sleep(0.3)  # neither the PX4 stream nor a stall hold re-commands the vehicle
+    assert ap.setpoints == n
+    assert v.counters["mode_changes_by_vehicle"] == 1
+    # the operator hands control back: prepare() retakes the setpoint mode deliberately
+    v.prepare(20.0)
+    assert v.in_setpoint_mode and v.mode_left_by_vehicle is None
+    o = v.goto_cell(2, 0)
+    assert o.moved and o.cell == (2, 0)
+
+
+def test_mode_change_during_a_step_ends_it(flight):
+    """The pilot flips the switch while a step waits for its arrival: ModeChanged as soon as
+    the heartbeat shows it, not a resend or a timeout."""
+    v, ap, _ = flight
+    v.prepare(20.0)
+    ap.drop_setpoints = 10**6  # the step cannot arrive
+    threading.Timer(0.1, ap.pilot_mode, args=(_pilot_mode(ap.flavour),)).start()
+    t = time.monotonic()
+    with pytest.raises(ModeChanged):
+        v.goto_cell(1, 0)
+    assert time.monotonic() - t < FAST.arrival_base_s
+    assert v.retries == 0
+    n = ap.setpoints
+    time.sleep(0.3)
+    assert ap.setpoints == n
+
+
+def test_modes_the_bridge_sets_are_no_mode_change(flight):
+    """finish() and the flight's link-loss action (a DO_SET_MODE sent through vehicle.send,
+    as planner/flight/linkloss.py does) are the bridge's own: no ModeChanged, no latch."""
+    v, ap, _ = flight
+    v.prepare(20.0)
+    hold = v.flavour.hold_mode
+    p1, p2, p3 = v.flavour.set_mode_params(hold)
+    v.send(
+        v.link.mav.command_long_encode(
+            v.target_system, v.target_component, 176, 0, p1, p2, p3, 0, 0, 0, 0
+        )
+    )
+    v.wait_until(lambda: v.mode == hold, 2.0, "hold")
+    assert v.mode_left_by_vehicle is None and not v.in_setpoint_mode
+    v.prepare(20.0)  # the guard takes the vehicle back
+    assert v.in_setpoint_mode and v.goto_cell(1, 0).moved
+    v.finish("rtl")
+    v.wait_quietly(0.1)
+    assert v.mode == "RTL" and v.mode_left_by_vehicle is None
+    assert v.counters["mode_changes_by_vehicle"] == 0
