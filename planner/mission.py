@@ -171,6 +171,9 @@ class Safety:
     link_timeout_s: float = 5.0
     battery_reserve_pct: float = 25.0
     end_action: str = "rtl"
+    # a pilot/GCS/failsafe took the vehicle out of the setpoint mode: how long the paused flight
+    # waits for it to be handed back before it ends (0: end at once)
+    takeover_wait_s: float = 120.0
 
 
 @dataclass(frozen=True)
@@ -873,8 +876,9 @@ class _Parser:
         timeout = s.number("link_timeout_s", d.link_timeout_s, lo=0, hi=600, lo_open=True)
         reserve = s.number("battery_reserve_pct", d.battery_reserve_pct, lo=0, hi=100, hi_open=True)
         end = s.choice("end_action", d.end_action, END_ACTIONS)
+        takeover = s.number("takeover_wait_s", d.takeover_wait_s, lo=0, hi=86_400)
         s.done()
-        return Safety(margin, max_alt, loss, timeout, reserve, end)
+        return Safety(margin, max_alt, loss, timeout, reserve, end, takeover)
 
     def sitl(self, s: _Section) -> SitlConfig:
         """``sitl:`` -> faults / battery (the mock's own dataclasses validate the values) and

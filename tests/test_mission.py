@@ -99,6 +99,7 @@ def test_picture_orientation_and_defaults(tmp_path: Path) -> None:
     assert [g.cell(int(p)) for p in g.patients] == [(4, 3)]  # top-right 'P'
     assert g.is_obstacle(1, 2) and g.is_obstacle(2, 2) and g.is_obstacle(1, 1)
     assert m.search.protocol == "mission" and m.safety.end_action == "rtl"
+    assert m.safety.takeover_wait_s == 120.0
     assert m.learner.alpha == 0.05 and m.learner.lam == 0.9
     assert m.flight.arrival_timeout_s(m.area.cell_m) == pytest.approx(3 * 10 / 5 + 0.5)
     assert m.kb_path is None
@@ -171,6 +172,8 @@ BAD = [
     ("reserve", "safety.battery_reserve_pct", 100, "safety.battery_reserve_pct", "got 100"),
     ("max alt below altitude", "safety.max_alt_m", 10, "safety.max_alt_m", "got 10"),
     ("link timeout", "safety.link_timeout_s", 0, "safety.link_timeout_s", "got 0"),
+    ("takeover wait", "safety.takeover_wait_s", -5, "safety.takeover_wait_s", "got -5"),
+    ("takeover wait text", "safety.takeover_wait_s", "2 min", "safety.takeover_wait_s", "2 min"),
     ("margin", "safety.geofence_margin_m", -1, "safety.geofence_margin_m", "-1"),
     ("flavour", "truth.flavour", "inav", "truth.flavour", "'inav'"),
     ("mode", "truth.mode", "fast", "truth.mode", "'fast'"),

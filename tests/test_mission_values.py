@@ -58,6 +58,7 @@ FIELDS = {
     "safety.link_timeout_s": "number",
     "safety.battery_reserve_pct": "number",
     "safety.end_action": "choice",
+    "safety.takeover_wait_s": "number",
     "sitl.faults.loss": "number",
     "sitl.faults.latency_ms": "number",
     "sitl.faults.jitter_ms": "number",

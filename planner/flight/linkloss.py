@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge.errors import BridgeError, LinkLost
+from bridge.errors import BridgeError, LinkLost, ModeChanged
 from planner.flight.state import FlightState, Move, Outcome, bfs_path
 
 MAV_CMD_DO_SET_MODE = 176
@@ -122,7 +122,9 @@ class LinkGuard:
 
     def _send_mode_nowait(self, mode: str) -> None:
         """DO_SET_MODE without waiting for the ACK: while the link is down a blocking command
-        would stall the watch for seconds; the heartbeat tells us later whether it arrived."""
+        would stall the watch for seconds; the heartbeat tells us later whether it arrived.
+        Sent through ``vehicle.send``, so the bridge's mode watch knows the flight asked (the
+        action is no takeover)."""
         v = self.vehicle
         p1, p2, p3 = v.flavour.set_mode_params(mode)
         v.send(
@@ -261,10 +263,13 @@ def resolve(
     log: Any = None,
     guard: LinkGuard | None = None,
     why: str = "link",
+    fly_back: bool = True,
 ) -> dict[str, Any] | None:
     """Settle ``move``, whose outcome was never seen (see the module docstring). Returns the
     step's decision-log record if the step had happened (it is then applied; the caller logs
-    it), else None (the caller sends ``move`` again). ``log`` gets the reposition records."""
+    it), else None (the caller sends ``move`` again). ``log`` gets the reposition records.
+    ``fly_back=False`` (a pilot handed the vehicle back, :mod:`planner.flight.takeover`): a
+    vehicle elsewhere is not flown back, the step is settled where it is (a new segment)."""
     cell, nb, dets = sensed(vehicle)
     s_v = state.state_of(*cell) if state.in_grid(*cell) else -1
     if tuple(cell) == tuple(move.target) and s_v != state.s:
@@ -277,6 +282,8 @@ def resolve(
     if guard is not None:
         guard.resolved_resent += 1
     if s_v != state.s:
+        if not fly_back:
+            return _rebase(state, vehicle, move, log, guard, f"{why}: vehicle at {cell}")
         try:
             n = reposition(state, vehicle, log, why)
         except RepositionFailed as exc:
@@ -341,8 +348,8 @@ def reposition(state: FlightState, vehicle: Any, log: Any = None, why: str = "li
             sb.discard((nx, ny))  # else the gate refuses the re-test without traffic
         try:
             o = vehicle.goto_cell(nx, ny)
-        except LinkLost:
-            raise
+        except (LinkLost, ModeChanged):
+            raise  # the flight's to handle: a lost link, or a pilot who took over
         except BridgeError:
             continue  # it ended somewhere unexpected: look again where it is
         if bool(o.moved):

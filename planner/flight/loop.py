@@ -245,8 +245,9 @@ def format_summary(s: dict[str, Any]) -> str:
     exp = s.get("patients_expected")
     found = f"{s['patients_found']}" + (f"/{exp}" if exp is not None else "")
     first = s["steps_to_first_patient"]
+    end = f"stopped: {s['stopped']}" if s.get("stopped") else s["end_reason"]
     lines = [
-        f"flight {s.get('mission', '')}: {s['end_reason']}",
+        f"flight {s.get('mission', '')}: {end}",
         f"  patients found   {found}"
         + (f"  ({100 * s['found_fraction']:.0f}%)" if s.get("found_fraction") is not None else ""),
         f"  first patient    {'step ' + str(first) if first >= 0 else 'none'}",
@@ -266,6 +267,12 @@ def format_summary(s: dict[str, Any]) -> str:
             f"  link             {ln['losses']} losses, {ln['time_without_link_s']:.1f} s "
             f"without link, {ln.get('setpoint_retries', 0)} setpoint resends, "
             f"{ln.get('resumes', 0)} resumes" + (f"; failsafe: {acts}" if acts else "")
+        )
+    tk = s.get("takeover")
+    if tk and tk.get("takeovers"):
+        lines.append(
+            f"  takeovers        {tk['takeovers']} (vehicle left the setpoint mode), "
+            f"{tk.get('handed_back', 0)} handed back, {tk.get('paused_s', 0.0):.1f} s paused"
         )
     if ln and ln.get("signing"):
         sg = ln["signing"]
@@ -306,14 +313,18 @@ def run_steps(
     guard: Any = None,
     checkpointer: Any = None,
     first: Move | None = None,
+    takeover: Any = None,
 ) -> None:
     """Step until the flight is over: decide, fly (or bump without traffic), learn, log.
 
     ``guard`` (:class:`planner.flight.linkloss.LinkGuard`): link-loss watch; without it a
     ``LinkLost`` ends the flight. ``checkpointer``: writes the state after steps
     (:class:`planner.flight.checkpoint.Checkpointer`). ``first``: a move already decided (a
-    resumed flight's step in flight), sent before asking the state for the next one."""
-    from bridge.errors import LinkLost
+    resumed flight's step in flight), sent before asking the state for the next one.
+    ``takeover`` (:class:`planner.flight.takeover.TakeoverWatch`): pauses the flight while a
+    pilot or the autopilot's own failsafe has the vehicle; without it ``ModeChanged`` ends the
+    flight. The loop returns early (the state not done) when ``takeover.ended`` is set."""
+    from bridge.errors import LinkLost, ModeChanged
 
     t0 = time.monotonic() if t0 is None else t0
     pending = first
@@ -325,27 +336,48 @@ def run_steps(
         if state.cleared or state.marked:
             forget_marks(state, vehicle)
         rec = None
-        if state.must_bump(mv):
-            # no traffic, but the link is still watched (pumped) while the learner bumps
-            if guard is not None and guard.due() and not guard.healthy():
-                rec = _recover(state, vehicle, mv, log, guard, "heartbeat_idle")
+        try:
+            mode = None if takeover is None else takeover.left()
+            if mode is not None:
+                # out of the setpoint mode between steps (seen while bumping, or after a
+                # step): nothing more is sent until it is handed back
+                rec = _pause(state, vehicle, mv, log, guard, takeover, mode, "between_steps")
+                if rec is None:
+                    if takeover.ended is not None:
+                        break
+                    pending = mv
+                    continue
+            elif state.must_bump(mv):
+                # no traffic, but the link is still watched (pumped) while the learner bumps
+                if guard is not None and guard.due() and not guard.healthy():
+                    rec = _recover(state, vehicle, mv, log, guard, "heartbeat_idle")
+                if rec is None:
+                    rec = state.apply(mv, state.bump_outcome())
+            else:
+                if guard is not None and not guard.healthy():
+                    rec = _recover(state, vehicle, mv, log, guard, "heartbeat")
+                if rec is None:
+                    try:
+                        out = Outcome.from_vehicle(vehicle.goto_cell(*mv.target))
+                    except LinkLost:
+                        if guard is None:
+                            raise
+                        rec = _recover(state, vehicle, mv, log, guard, "lost_in_step")
+                        if rec is None:
+                            pending = mv  # it never happened: the same decision goes out again
+                            continue
+                    else:
+                        rec = state.apply(mv, out)
+        except ModeChanged as exc:
+            # the bridge raised before (or instead of) completing the step: not counted here
+            if takeover is None:
+                raise
+            rec = _pause(state, vehicle, mv, log, guard, takeover, exc.mode, "in_step")
             if rec is None:
-                out = state.bump_outcome()
-        else:
-            if guard is not None and not guard.healthy():
-                rec = _recover(state, vehicle, mv, log, guard, "heartbeat")
-            if rec is None:
-                try:
-                    out = Outcome.from_vehicle(vehicle.goto_cell(*mv.target))
-                except LinkLost:
-                    if guard is None:
-                        raise
-                    rec = _recover(state, vehicle, mv, log, guard, "lost_in_step")
-                    if rec is None:
-                        pending = mv  # it never happened: the same decision goes out again
-                        continue
-        if rec is None:
-            rec = state.apply(mv, out)
+                if takeover.ended is not None:
+                    break
+                pending = mv
+                continue
         if log is not None:
             rec["t"] = round(time.monotonic() - t0, 6)
             log.write(rec)
@@ -353,6 +385,28 @@ def run_steps(
             checkpointer.after_step(state, bool(rec["found"]))
         if progress is not None:
             progress.update(state)
+
+
+def _pause(
+    state: FlightState,
+    vehicle: Any,
+    mv: Move,
+    log: Any,
+    guard: Any,
+    takeover: Any,
+    mode: str,
+    why: str,
+) -> dict[str, Any] | None:
+    """A takeover: wait for the hand-back, then settle ``mv`` (record, or None: send it again).
+    A link lost while the vehicle is being retaken is ridden out as any other."""
+    from bridge.errors import LinkLost
+
+    try:
+        return takeover.pause(state, mv, mode, why)  # type: ignore[no-any-return]
+    except LinkLost:
+        if guard is None:
+            raise
+        return _recover(state, vehicle, mv, log, guard, "lost_in_takeover")
 
 
 def forget_marks(state: FlightState, vehicle: Any) -> None:
@@ -512,6 +566,7 @@ class _Session:
         from planner.flight import connect as _c
         from planner.flight.checkpoint import CHECKPOINT, Checkpointer
         from planner.flight.linkloss import LinkGuard
+        from planner.flight.takeover import TakeoverWatch
 
         mission, cfg, state, opts, log_dir = (
             self.mission,
@@ -530,6 +585,7 @@ class _Session:
         prepared = False
         guard: Any = None
         ckpt: Any = None
+        takeover: Any = None
         try:
             if use_mock:
                 mock, url = _c.start_mock(mission, flavour=flavour, mode=opts.mock_mode)
@@ -565,10 +621,30 @@ class _Session:
                 log=log,
             )
             guard.absorb(self.loop_before.get("link"))
+
+            def say(line: str) -> None:
+                # the operator must see this even with --quiet (a live line is ended first)
+                if progress.shown:
+                    out.write("\n")
+                out.write(line + "\n")
+                out.flush()
+
+            takeover = TakeoverWatch(
+                vehicle,
+                mission.safety.takeover_wait_s,
+                mission.flight.altitude_m,
+                log=log,
+                say=say,
+            )
+            takeover.absorb(self.loop_before.get("takeover"))
             ckpt = Checkpointer(
                 log_dir / CHECKPOINT,
                 every_s=opts.checkpoint_every_s,
-                extra=lambda: {"link": guard.stats(), "t": time.monotonic() - t0},
+                extra=lambda: {
+                    "link": guard.stats(),
+                    "takeover": takeover.stats(),
+                    "t": time.monotonic() - t0,
+                },
             )
             first: Move | None = None
             if not self.resuming:
@@ -606,8 +682,9 @@ class _Session:
                     guard=guard,
                     checkpointer=ckpt,
                     first=first,
+                    takeover=takeover,
                 )
-                ckpt.write(state)
+                ckpt.write(state)  # also after a takeover ended it: --resume goes on from here
             except KeyboardInterrupt:
                 state.end_reason = "interrupted"
                 raise
@@ -623,17 +700,26 @@ class _Session:
                     steps_per_s=state.step / elapsed if elapsed > 0 else 0.0,
                     log_dir=str(log_dir),
                     link=guard.stats(),
+                    takeover=takeover.stats(),
                     checkpoint=ckpt.stats(),
                 )
+                if takeover.ended is not None:
+                    # the vehicle ended it (a pilot kept it, or it landed): not the search
+                    summary["end_reason"] = "mode_changed"
+                    summary["stopped"] = f"mode_changed ({takeover.ended['mode']})"
                 if mock is not None:
                     # the built-in mock's own view: signature checks, faults, failsafes
                     summary["mock"] = mock.counters.as_dict()
-                if not state.end_reason:
+                if not state.end_reason and takeover is not None and takeover.ended is None:
                     summary["end_reason"] = "error"
-            vehicle.finish(mission.safety.end_action)
+                elif not state.end_reason and takeover is None:
+                    summary["end_reason"] = "error"
+            if takeover.ended is None:
+                vehicle.finish(mission.safety.end_action)
+            # else no end action: the pilot (or the autopilot's failsafe) has the vehicle
             prepared = False
         finally:
-            if prepared and vehicle is not None:
+            if prepared and vehicle is not None and (takeover is None or takeover.ended is None):
                 try:  # a crash or Ctrl-C in the loop: still bring the vehicle home
                     vehicle.finish(mission.safety.end_action)
                 except Exception:  # noqa: BLE001 - the original error matters more
@@ -654,7 +740,9 @@ class _Session:
         _write_json(log_dir / SUMMARY, summary)
         out.write(format_summary(summary) + "\n")
         out.flush()
-        return FlightResult(ok=True, summary=summary, log_dir=log_dir, state=state)
+        # a flight the vehicle ended (takeover not handed back) is not a success: exit 1
+        ok = takeover is None or takeover.ended is None
+        return FlightResult(ok=ok, summary=summary, log_dir=log_dir, state=state)
 
     def _settle_step_in_flight(
         self, vehicle: Any, log: DecisionLog, guard: Any, t0: float

@@ -38,8 +38,10 @@ Rules (DESIGN.md, docs/MISSIONS.md):
   timeout under loss) marks nothing, but ``STUCK_LIMIT`` of them in a row at the same target
   mark it (a refusal whose report was lost: the mock, like an autopilot, does not repeat it),
   and the vehicle's gate is told (:attr:`FlightState.marked`).
-- A jump: an outcome more than one cell from where the drone was (a link-loss action took it away
-  and it could not be flown back, :func:`planner.flight.linkloss.resolve`). The step counts once,
+- A jump: an outcome more than one cell from where the drone was, or a neighbour other than the
+  target (a link-loss action took it away and it could not be flown back,
+  :func:`planner.flight.linkloss.resolve`; a pilot who took over handed it back there,
+  :mod:`planner.flight.takeover`). The step counts once,
   its detections are finds without reward, and the learner goes on from the vehicle's cell as a
   new segment (no update across the jump: the learner did not fly it).
 - Detections on the way home are finds (a person found is found) but pay no reward: the learner
@@ -300,7 +302,9 @@ class FlightState:
         if outcome.sent:
             self.setpoints += 1
         dist = abs(ox - self.xy(s)[0]) + abs(oy - self.xy(s)[1])
-        jump = dist > 1  # the vehicle was taken elsewhere (see the module docstring)
+        # the vehicle was taken elsewhere (see the module docstring): also a neighbour that is
+        # not the target (a pilot or a hold stopped it there; the learner did not fly that)
+        jump = dist > 1 or (dist == 1 and (ox, oy) != tuple(move.target))
         if s2 != s:
             self.moves += dist
         else:
