@@ -23,14 +23,14 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from sim.grid import DX, DY
+from sim.jit import njit
 
 R_MAX = 2.0
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def sr_value(h: np.ndarray, s: int, a: int, s2: int) -> float:
     """``H(s, a, s')`` from the table ``h[s, a, k]`` (``k = 0`` stayed put, ``k = 1`` moved)."""
     return h[s, a, 0 if s2 == s else 1]

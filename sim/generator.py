@@ -36,16 +36,16 @@ import hashlib
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
 
 from sim.errors import MapError
 from sim.grid import DEFAULT_MOVE_PROB, GridMap
+from sim.jit import njit
 from sim.rng import randint, spawn
 
 MAP_STREAM = 1  # spawn(seed, MAP_STREAM, k): the map of environment k (INTERFACES.md)
 
 
-@njit(cache=True)
+@njit
 def bfs_distances(obst: np.ndarray, w: int, h: int, sources: np.ndarray) -> np.ndarray:
     """Shortest-path lengths (4-neighbour moves through free cells) from the nearest source;
     ``-1`` for unreachable cells and obstacles. Sources must be free."""
@@ -90,7 +90,7 @@ def bfs_distances(obst: np.ndarray, w: int, h: int, sources: np.ndarray) -> np.n
     return dist
 
 
-@njit(cache=True)
+@njit
 def _choose(rng: np.ndarray, candidates: np.ndarray, k: int) -> np.ndarray:
     """``k`` distinct elements of ``candidates`` in draw order (partial Fisher-Yates)."""
     pool = candidates.copy()

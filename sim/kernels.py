@@ -30,9 +30,9 @@ and the drone's cell stay free.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from sim.grid import GridMap
+from sim.jit import njit
 from sim.rng import randint, uniform
 
 PAPER = 0
@@ -50,7 +50,7 @@ _DX = np.array([0, 0, -1, 1], dtype=np.int64)
 _DY = np.array([1, -1, 0, 0], dtype=np.int64)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def move(s: int, a: int, w: int, h: int, obst: np.ndarray) -> int:
     """The paper's transition: off-grid or into an obstacle leaves the drone where it is."""
     x = s % w + _DX[a]
@@ -63,7 +63,7 @@ def move(s: int, a: int, w: int, h: int, obst: np.ndarray) -> int:
     return ns
 
 
-@njit(cache=True)
+@njit
 def env_step(
     s: int,
     a: int,
@@ -95,7 +95,7 @@ def env_step(
     return s2, R_PATIENT, ev
 
 
-@njit(cache=True)
+@njit
 def move_obstacles(
     obst: np.ndarray,
     dyn_pos: np.ndarray,
@@ -124,7 +124,7 @@ def move_obstacles(
         dyn_pos[i] = n
 
 
-@njit(cache=True)
+@njit
 def step_world(
     s: int,
     a: int,

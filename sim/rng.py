@@ -8,18 +8,19 @@ used over MAVLink, and its state must be saved in flight checkpoints. The state 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from sim.jit import njit
 
 _U64 = np.uint64
 _MASK53 = np.uint64((1 << 53) - 1)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _rotl(x: np.uint64, k: int) -> np.uint64:
     return (x << np.uint64(k)) | (x >> np.uint64(64 - k))
 
 
-@njit(cache=True)
+@njit
 def next_u64(st: np.ndarray) -> np.uint64:
     """Advance the state and return 64 random bits."""
     s0, s1, s2, s3 = st[0], st[1], st[2], st[3]
@@ -35,13 +36,13 @@ def next_u64(st: np.ndarray) -> np.uint64:
     return result
 
 
-@njit(cache=True)
+@njit
 def uniform(st: np.ndarray) -> float:
     """A float in [0, 1) with 53 random bits."""
     return float(next_u64(st) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@njit(cache=True)
+@njit
 def randint(st: np.ndarray, n: int) -> int:
     """An integer in [0, n), 1 <= n < 2**32: ``floor(u * n / 2**53)`` for a 53-bit ``u``
     (multiply-shift; bias below 2**-21 relative for n < 2**32).

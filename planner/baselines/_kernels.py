@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from sim.jit import njit
 from sim.kernels import EV_FOUND, MISSION, step_world
 from sim.rng import randint, uniform
 
@@ -70,13 +70,13 @@ _DX = np.array([0, 0, -1, 1], dtype=np.int64)
 _DY = np.array([1, -1, 0, 0], dtype=np.int64)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _rint(rng: np.ndarray, n: int) -> int:
     """``sim.rng.randint`` as int64 (numba would unify its uint64 with int64 to float)."""
     return np.int64(randint(rng, n))
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _nb(c: int, a: int, w: int, h: int) -> int:
     """Neighbour of ``c`` by action ``a``, -1 off the grid."""
     x = c % w + _DX[a]
@@ -86,7 +86,7 @@ def _nb(c: int, a: int, w: int, h: int) -> int:
     return y * w + x
 
 
-@njit(cache=True)
+@njit
 def action_to(s: int, t: int, w: int) -> int:
     """The action from ``s`` to the 4-neighbour ``t`` (-1 if not adjacent)."""
     dx = t % w - s % w
@@ -102,7 +102,7 @@ def action_to(s: int, t: int, w: int) -> int:
     return -1
 
 
-@njit(cache=True)
+@njit
 def sense(obst: np.ndarray, s: int, w: int, h: int, out: np.ndarray) -> None:
     """4-neighbour sensing (UP DOWN LEFT RIGHT): 1 where blocked; off the grid counts blocked,
     as the flight bridge's proximity sensors report the geofence."""
@@ -111,7 +111,7 @@ def sense(obst: np.ndarray, s: int, w: int, h: int, out: np.ndarray) -> None:
         out[a] = 1 if (n < 0 or obst[n]) else 0
 
 
-@njit(cache=True)
+@njit
 def fold_observation(
     known: np.ndarray,
     last_seen: np.ndarray,
@@ -133,7 +133,7 @@ def fold_observation(
             last_seen[n] = step
 
 
-@njit(cache=True)
+@njit
 def _belief(known: np.ndarray, last_seen: np.ndarray, step: int, horizon: int, bel: np.ndarray):
     """Belief for planning; ``horizon < 0``: blocked cells never go stale (static maps)."""
     for c in range(known.shape[0]):
@@ -144,7 +144,7 @@ def _belief(known: np.ndarray, last_seen: np.ndarray, step: int, horizon: int, b
             bel[c] = k
 
 
-@njit(cache=True)
+@njit
 def _bfs(
     src: int,
     w: int,
@@ -183,7 +183,7 @@ def _bfs(
     return tail
 
 
-@njit(cache=True)
+@njit
 def _fallback(s: int, w: int, h: int, bel: np.ndarray, rng: np.ndarray) -> int:
     """No target under the belief: a random move to a free neighbour (keeps sensing fresh in
     dynamic maps); if boxed in, a random action (a forced bump)."""
@@ -202,7 +202,7 @@ def _fallback(s: int, w: int, h: int, bel: np.ndarray, rng: np.ndarray) -> int:
 # --------------------------------------------------------------------------- frontier
 
 
-@njit(cache=True)
+@njit
 def _frontier(s: int, w: int, h: int, bel: np.ndarray, visits: np.ndarray, first, queue) -> int:
     """Yamauchi: first action toward the nearest unvisited cell not believed blocked, by BFS
     over known-free cells (ties: BFS order, neighbours UP DOWN LEFT RIGHT). -1 if none."""
@@ -233,7 +233,7 @@ def _frontier(s: int, w: int, h: int, bel: np.ndarray, visits: np.ndarray, first
 # --------------------------------------------------------------------------- lawnmower
 
 
-@njit(cache=True)
+@njit
 def sweep_cell(i: int, w: int, h: int, corner: int) -> int:
     """The ``i``-th cell of the boustrophedon order: rows along x, alternating direction,
     starting in the corner given by ``corner`` (bit 0 mirrors x, bit 1 mirrors y)."""
@@ -248,7 +248,7 @@ def sweep_cell(i: int, w: int, h: int, corner: int) -> int:
     return y * w + x
 
 
-@njit(cache=True)
+@njit
 def _lawnmower(s, w, h, bel, visits, state, dist, first, queue) -> int:
     """Next sweep cell that is unvisited, not believed blocked and reachable (optimistic BFS);
     skipped cells are passed over for this pass; after the last cell a new pass starts."""
@@ -268,7 +268,7 @@ def _lawnmower(s, w, h, bel, visits, state, dist, first, queue) -> int:
 # --------------------------------------------------------------------------- RRT
 
 
-@njit(cache=True)
+@njit
 def _grow_rrt(s, goal, w, h, bel, max_iter, goal_bias, parent, nodes, reachable, rng) -> int:
     """Grow an RRT on the grid from ``s`` toward ``goal``; return the tree node nearest to the
     goal (the goal itself once connected). Nodes are cells not believed blocked; an extension
@@ -349,7 +349,7 @@ def _grow_rrt(s, goal, w, h, bel, max_iter, goal_bias, parent, nodes, reachable,
     return best
 
 
-@njit(cache=True)
+@njit
 def _rrt(s, w, h, bel, visits, state, fp, plan, qa, qb, qc, rng) -> int:
     """Follow the current tree branch; grow a new tree toward a fresh random goal when the
     branch is done, blocked under the belief, off track (a bump) or its goal got visited."""
@@ -418,7 +418,7 @@ def _rrt(s, w, h, bel, visits, state, fp, plan, qa, qb, qc, rng) -> int:
 # --------------------------------------------------------------------------- APF
 
 
-@njit(cache=True)
+@njit
 def apf_force(s: int, w: int, h: int, bel: np.ndarray, d_thresh: float) -> tuple[float, float]:
     """Appendix A: F = F_attr + F_rep on the drone's belief (unknown cells count as free;
     off-grid cells are not free neighbours and do not repel)."""
@@ -457,7 +457,7 @@ def apf_force(s: int, w: int, h: int, bel: np.ndarray, d_thresh: float) -> tuple
     return fx, fy
 
 
-@njit(cache=True)
+@njit
 def force_to_action(fx: float, fy: float, rng: np.ndarray) -> int:
     """Axis of the larger |component|, its sign; a tie (|fx| = |fy| within 1e-9) picks one of
     the two moves at random; a zero force picks one of the 4 moves at random."""
@@ -477,7 +477,7 @@ def force_to_action(fx: float, fy: float, rng: np.ndarray) -> int:
 # --------------------------------------------------------------------------- oracle
 
 
-@njit(cache=True)
+@njit
 def _oracle(s, w, h, bel, state, patients, found, dist, first, queue) -> int:
     """Full knowledge: shortest paths on the true map now; order of the remaining patients
     exact (all permutations) up to ``MAX_EXACT`` of them, greedy nearest beyond. Objective
@@ -559,7 +559,7 @@ def _oracle(s, w, h, bel, state, patients, found, dist, first, queue) -> int:
 # --------------------------------------------------------------------------- dispatch
 
 
-@njit(cache=True)
+@njit
 def _dispatch(kind, s, w, h, bel, visits, state, fp, plan, qa, qb, qc, rng, patients, found):
     if kind == FRONTIER:
         return _frontier(s, w, h, bel, visits, qb, qc)
@@ -577,7 +577,7 @@ def _dispatch(kind, s, w, h, bel, visits, state, fp, plan, qa, qb, qc, rng, pati
     return _rint(rng, 4)
 
 
-@njit(cache=True)
+@njit
 def decide(
     kind: int,
     s: int,
@@ -625,7 +625,7 @@ def decide(
     return a
 
 
-@njit(cache=True)
+@njit
 def run_loop(
     kind: int,
     w: int,

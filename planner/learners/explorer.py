@@ -54,7 +54,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 # the grid neighbour and the senses' fold are the classical searchers' (one grid convention)
 from planner.baselines._kernels import _nb, fold_observation
@@ -78,6 +77,7 @@ from planner.learners.settings import (
 from planner.learners.state import STATE_FIELDS, LearnerState, new_state
 from planner.learners.traces import trace_reset
 from planner.sr import sr_value
+from sim.jit import njit
 from sim.kernels import (
     EV_FOUND,
     EV_SEGMENT_END,
@@ -235,7 +235,7 @@ def people_prior(
 # --------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True)
+@njit
 def ex_sense(ex, s: int, nb_blocked: np.ndarray) -> None:
     """Fold the senses in cell ``s`` (UP DOWN LEFT RIGHT, 1 = blocked) into the known map."""
     w, h, t = ex.xi[XI_W], ex.xi[XI_H], ex.xi[XI_T]
@@ -247,7 +247,7 @@ def ex_sense(ex, s: int, nb_blocked: np.ndarray) -> None:
     ex.xi[XI_FRESH] = 1
 
 
-@njit(cache=True)
+@njit
 def _arrive(ex, s: int, a: int, s2: int) -> None:
     """After a step without senses at ``s2``: mark it visited and, on a bump, the target cell
     blocked (senses, when given, already say so and are never overridden)."""
@@ -265,7 +265,7 @@ def _arrive(ex, s: int, a: int, s2: int) -> None:
             ex.ever_blocked[n] = 1
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _blocked(ex, c: int, horizon: int) -> bool:
     """Believed blocked: known blocked and, with ``horizon >= 0``, sensed so within the last
     ``horizon`` steps (older obstacles may have moved: unknown)."""
@@ -274,7 +274,7 @@ def _blocked(ex, c: int, horizon: int) -> bool:
     return horizon < 0 or ex.xi[XI_T] - ex.last_seen[c] <= horizon
 
 
-@njit(cache=True)
+@njit
 def _best_target(ex, src: int, horizon: int) -> float:
     """``max over unvisited c of g(c) * gamma_x ** d(src, c)`` by BFS over cells not believed
     blocked; stops once no farther cell can beat the best (``g <= 1``)."""
@@ -333,7 +333,7 @@ def _best_target(ex, src: int, horizon: int) -> float:
     return best + mass * total
 
 
-@njit(cache=True)
+@njit
 def exploration_values(ex, s: int) -> int:
     """``X(s, a)`` into ``ex.xval`` (-1 for a neighbour believed blocked or off the grid);
     returns how many moves are allowed.
@@ -379,7 +379,7 @@ def exploration_values(ex, s: int) -> int:
     return n_ok
 
 
-@njit(cache=True)
+@njit
 def ex_choose(st, ex, s: int, eps: float) -> int:
     """The behaviour policy at ``s``: argmax of ``Q + kappa * X`` over allowed moves (random
     ties), a random allowed move with probability ``eps``. Draws: one uniform always, then one
@@ -451,7 +451,7 @@ def ex_choose(st, ex, s: int, eps: float) -> int:
     return a_out
 
 
-@njit(cache=True)
+@njit
 def ex_begin(st, ex, s: int, learn: bool) -> int:
     """A new flight segment at ``s`` (senses at ``s`` already folded): traces reset; the first
     action."""
@@ -463,7 +463,7 @@ def ex_begin(st, ex, s: int, learn: bool) -> int:
     return a
 
 
-@njit(cache=True)
+@njit
 def ex_step(st, ex, r: float, s2: int, terminal: bool, learn: bool) -> tuple[int, float]:
     """The outcome of the current action; the SR Sarsa(lambda) update of
     :mod:`planner.learners.sarsa_lambda` with ``a'`` from :func:`ex_choose`. Returns
@@ -487,7 +487,7 @@ def ex_step(st, ex, r: float, s2: int, terminal: bool, learn: bool) -> tuple[int
     return a2, rn
 
 
-@njit(cache=True)
+@njit
 def run_flight(
     st,
     ex,
@@ -562,7 +562,7 @@ def run_flight(
     return first_t, n_found, all_t, bumps, steps, env_ret, shaped
 
 
-@njit(cache=True)
+@njit
 def run_explorer_episodes(
     st,
     ex,

@@ -1,9 +1,12 @@
-"""The numba decorator of every learner kernel.
+"""The numba decorators of every learner kernel.
 
-``kernel = njit(cache=True, _nrt=False)``:
+``kernel = njit(_nrt=False)`` with :func:`sim.jit.njit`, which caches on disk:
 
-- ``cache=True``: compiled code is cached on disk, so only the very first run pays for the JIT
+- Cached: compiled code is kept on disk, so only the very first run pays for the JIT
   (measured by ``planner bench``: about 6 s of CPU for the loop, every kernel and sim's kernels).
+  The cache directory is keyed on the source of every kernel module (see :mod:`sim.jit`), so an
+  edit to a callee in another file (``sim/kernels.py``, ``planner/sr.py``, ...) or a package
+  upgrade recompiles everything instead of loading stale machine code.
 - ``_nrt=False``: no reference counting of arrays. The kernels never allocate; their arrays
   are owned by the caller for the whole call. With reference counting on, numba emitted an
   ``NRT_incref``/``NRT_decref`` pair (an atomic operation each) per array argument of every
@@ -13,16 +16,15 @@
   40 % faster on 20x20 but doubled the cold compile to 13 s); LLVM still inlines small ones.
   Small leaf helpers are (``helper``): fewer compile units, a shorter cold start.
 
-Caveat for developers: numba's cache does not track callees in other files, so after editing
-a kernel delete the ``__pycache__/*.nbi``/``*.nbc`` files of the modules that call it.
+A new module with kernels must be added to :data:`sim.jit.KERNEL_SOURCES` (a test checks).
 """
 
 from __future__ import annotations
 
-from numba import njit
+from sim.jit import njit
 
-kernel = njit(cache=True, _nrt=False)
+kernel = njit(_nrt=False)
 # Small helpers, inlined into their callers at numba IR level: fewer compile units, less JIT.
-helper = njit(cache=True, inline="always", _nrt=False)
+helper = njit(inline="always", _nrt=False)
 # The compiled loop itself (the same flags; a separate name for readers).
-loop_kernel = njit(cache=True, _nrt=False)
+loop_kernel = njit(_nrt=False)
