@@ -235,3 +235,84 @@ def test_signed_flight_counts_no_bad_signatures():
         m.stop()
     c = m.counters
     assert c.sig_good > 5 and c.sig_bad == c.sig_unsigned == c.sig_replay == c.sig_stale == 0
+
+
+def _second_gcs_sets_mode(url: str, flavour: str) -> None:
+    """Another ground station (its own socket, system 254) switches the vehicle to its hold
+    mode, as an operator at a second console would."""
+    from pymavlink import mavutil
+
+    gcs = mavutil.mavlink_connection(url, source_system=254, source_component=190)
+    try:
+        if flavour == "px4":
+            p = (1 | 128, 4, 3)  # custom mode on, armed; AUTO.LOITER (HOLD)
+        else:
+            p = (1, 5, 0)  # LOITER
+        for _ in range(3):  # UDP: a spare copy or two
+            gcs.mav.command_long_send(1, 1, 176, 0, *p, 0, 0, 0, 0)
+            time.sleep(0.05)
+    finally:
+        gcs.close()
+
+
+def test_mode_changed_by_another_ground_station(mock):
+    """The real mock: a second GCS sets the hold mode mid-flight; the bridge raises
+    ModeChanged, sends no setpoint while the vehicle is in a mode it did not set, and
+    prepare() takes control back."""
+    from bridge import ModeChanged
+
+    m, flavour = mock
+    v = connect_vehicle(m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=FAST)
+    try:
+        v.prepare(15.0)
+        assert v.goto_cell(1, 1).moved and v.in_setpoint_mode
+        _second_gcs_sets_mode(m.url, flavour)
+        hold = "HOLD" if flavour == "px4" else "LOITER"
+        end = time.monotonic() + 3.0
+        while v.mode_left_by_vehicle is None and time.monotonic() < end:
+            v.pump(0.1)
+        assert v.mode_left_by_vehicle == hold and m.autopilot.mode == hold
+        sp = v.setpoints_sent + v.keepalive.sent_setpoints
+        with pytest.raises(ModeChanged) as ei:
+            v.goto_cell(1, 2)
+        assert ei.value.mode == hold
+        time.sleep(0.3)
+        assert v.setpoints_sent + v.keepalive.sent_setpoints == sp and m.autopilot.mode == hold
+        v.prepare(15.0)  # the operator hands control back
+        assert v.in_setpoint_mode
+        o = v.goto_cell(1, 2)
+        assert o.moved and o.detections == [0]
+    finally:
+        v.close()
+
+
+def test_stale_senses_under_latency(tmp_path):
+    """50 +/- 30 ms each way, jitter reordering allowed: a free neighbour is never taken for
+    an obstacle from readings made at the cell being left (the mock stamps time_boot_ms)."""
+    from sim.sitl.faults import FaultSettings
+
+    faults = FaultSettings(latency_ms=50, jitter_ms=30, keep_order=False, loss=0.05)
+    # senses streamed at 50 Hz besides the arrival bundle: some made at the old cell are
+    # always on their way when the setpoint goes out
+    m = MockAutopilot(
+        _map(), GEO, flavour="ardupilot", instant=True, faults=faults, seed=1, sense_hz=50.0
+    )
+    m.start_in_thread()
+    s = BridgeSettings(speed_mps=math.inf, arrival_base_s=1.0, command_timeout_s=0.5)
+    v = connect_vehicle(m.url, GEO, heartbeat_timeout_s=5.0, arm=True, settings=s)
+    truth = {(2, 1), (0, 3), (4, 4)}
+    try:
+        v.prepare(15.0)
+        path = [(2, 0), (3, 0), (3, 1), (3, 2), (2, 2), (1, 2), (1, 1), (1, 0)] * 3
+        for c in path:
+            if v.cell is not None and abs(c[0] - v.cell[0]) + abs(c[1] - v.cell[1]) != 1:
+                continue  # a step was lost: go on from where the vehicle is
+            o = v.goto_cell(*c)
+            if not o.moved:  # a lost setpoint through every resend: no obstacle either
+                assert o.reason == "no_progress", o
+                continue
+            assert o.cell == c, o
+            assert v.sensed_blocked <= truth, (c, v.sensed_blocked - truth)
+    finally:
+        v.close()
+        m.stop()
