@@ -35,20 +35,20 @@ import os
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Iterable
 from typing import Any
 
-from bridge.errors import BridgeError, LinkLost
+from bridge.errors import BridgeError, ModeChanged
 from bridge.flavours.base import NOT_ARMED_MESSAGE, climb_timeout_s
 from bridge.flavours.px4 import PX4
 from bridge.geo import GeoFrame
 from bridge.mavlink import AUTOPILOT_COMPONENT_ID
 from bridge.mavsdk_backend.link import MavsdkLink
-from bridge.safety import SafetyLimits, check_setpoint
-from bridge.sensing import N_DIRECTIONS, Proximity, neighbour_cell, parse_detection
+from bridge.safety import SafetyLimits
 from bridge.tlog import TlogWriter
 from bridge.vehicle import (
+    COMMAND_LONG_ID,
+    MAV_CMD_DO_SET_MODE,
     BridgeSettings,
     CellOutcome,
     SenseReport,
@@ -65,8 +65,18 @@ SIGNING_NOTICE = (
 _SENSES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE"})
 _QUIET = _SENSES | {"NAMED_VALUE_INT", "ATTITUDE", "SYS_STATUS", "LOCAL_POSITION_NED"}
 _AUTOPILOT_ONLY = frozenset(
-    {"HEARTBEAT", "ATTITUDE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "SYS_STATUS"}
+    {
+        "HEARTBEAT",
+        "ATTITUDE",
+        "HOME_POSITION",
+        "GPS_GLOBAL_ORIGIN",
+        "SYS_STATUS",
+        "EXTENDED_SYS_STATE",
+        "LOCAL_POSITION_NED",
+    }
 )
+# the PX4 modes MAVSDK's calls ask for (the mode watch must know the bridge's own)
+_OFFBOARD, _HOLD, _RTL, _LAND = (PX4.modes[m] for m in ("OFFBOARD", "HOLD", "RTL", "LAND"))
 
 
 class MavsdkFlavour:
@@ -88,6 +98,9 @@ class MavsdkFlavour:
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float]:
         return PX4.set_mode_params(self, mode)  # type: ignore[arg-type]  # reads modes, host.armed
+
+    def custom_mode_of(self, param1: float, param2: float, param3: float) -> int:
+        return PX4.custom_mode_of(self, param1, param2, param3)  # type: ignore[arg-type]
 
 
 def _mavsdk_error(what: str, exc: BaseException, hint: str = "") -> BridgeError:
@@ -143,42 +156,16 @@ class MavsdkVehicle(VehicleTelemetry):
         self.offboard = Offboard(system)
         self.telemetry = Telemetry(system)
         self._cond = threading.Condition()
-        # tap state (reader thread), read under _cond
         hb = self.link.vehicle_heartbeat
         self.custom_mode: int = int(hb.custom_mode) if hb is not None else 0
         self.base_mode: int = int(hb.base_mode) if hb is not None else 0
-        self.yaw_rad: float | None = None
-        self.battery_pct: int | None = None
-        self.proximity = Proximity(geo.cell_m, geo.heading_deg)
-        self.local_offset: tuple[float, float] = (0.0, 0.0)
-        self.local_offset_source: str | None = None
-        self._blocked_events = 0
+        self._init_telemetry(known_blocked)
+        # tap state (reader thread), read under _cond
         self._want_senses = False  # the planner waits for proximity (tap: wake it for those)
         self._tap_pos_time = 0.0  # receive time of the latest LOCAL_POSITION_NED on the wire
-        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=20)
-        # MAVSDK telemetry state
-        self._raw_local: tuple[float, float, float] | None = None
-        self.position_ned: tuple[float, float, float] | None = None  # mission frame
-        self._pos_count = 0
-        self._pos_time = 0.0
-        self._pos_wire = 0.0
-        # grid state
-        self.altitude_m: float | None = None
-        self.cell: tuple[int, int] | None = None
-        self.known_blocked: set[tuple[int, int]] = {tuple(c) for c in known_blocked}  # type: ignore[misc]
-        self.sensed_blocked: set[tuple[int, int]] = set()
-        self._dets_by_cell: dict[tuple[int, int], list[int]] = {}
-        self.found: dict[int, tuple[int, int]] = {}
-        self._in_transit = False
-        self._from_cell: tuple[int, int] | None = None
-        self._transit_dets: list[int] = []
-        # counters
-        self.setpoints_sent = 0
-        self.retries = 0
-        self.gate_refusals: dict[str, int] = {}
-        self.vehicle_refusals = 0
-        self.ignored_msgs = 0
-        self.detection_msgs = 0
+        self._wire_ned: tuple[float, float, float] | None = None  # its position, mission frame
+        self._pos_wire = 0.0  # the wire time of MAVSDK's latest position callback
+        # counters (the shared ones are in _init_telemetry)
         self.watchdog_holds = 0
         self.offboard_resumes = 0
         # offboard control: one planner call or the watchdog at a time
@@ -198,8 +185,10 @@ class MavsdkVehicle(VehicleTelemetry):
             "HOME_POSITION": self._on_home_position,
             "GPS_GLOBAL_ORIGIN": self._on_global_origin,
             "LOCAL_POSITION_NED": self._on_tap_local_position,
+            "EXTENDED_SYS_STATE": self._on_extended_sys_state,
         }
         mlink.on_message = self._on_message
+        self.link.on_datagram_end = self._on_datagram_end_locked
         self._pos_sub = self.telemetry.subscribe_position_velocity_ned(self._on_position)
         self._watchdog = threading.Thread(target=self._watch, name="mavsdk-watchdog", daemon=True)
         self._watchdog.start()
@@ -232,6 +221,9 @@ class MavsdkVehicle(VehicleTelemetry):
             "offboard_resumes": self.offboard_resumes,
             "ignored_msgs": self.ignored_msgs + ml.not_fed,
             "detection_msgs": self.detection_msgs,
+            "detections_elsewhere": self.detections_elsewhere,
+            "mode_changes_by_vehicle": self.mode_changes_by_vehicle,
+            "reordered_senses": self.proximity.reordered,
             **(
                 {"signing": ml.signing_counts, "unsigned_dropped": ml.unsigned_dropped}
                 if self.signing != "off"
@@ -263,42 +255,23 @@ class MavsdkVehicle(VehicleTelemetry):
             if t not in _QUIET or (self._want_senses and t in _SENSES):
                 self._cond.notify_all()
 
-    def _on_heartbeat(self, msg: Any) -> None:
-        self.custom_mode = int(msg.custom_mode)
-        self.base_mode = int(msg.base_mode)
-
     def _on_tap_local_position(self, msg: Any) -> None:
-        if msg.get_srcComponent() == AUTOPILOT_COMPONENT_ID:
-            self._tap_pos_time = self.link.batch_time
+        # the wire's own position (MAVSDK's callback lags it): dates MAVSDK's reports, places
+        # detections (the cell of the datagram's last position), and dates the arrival by the
+        # vehicle's clock (stale senses)
+        self._tap_pos_time = self.link.batch_time
+        if math.isfinite(msg.x) and math.isfinite(msg.y) and math.isfinite(msg.z):
+            dn, de = self.local_offset
+            self._wire_ned = (msg.x + dn, msg.y + de, msg.z)
+            self._note_position(msg.x + dn, msg.y + de, int(msg.time_boot_ms))
 
-    def _on_proximity(self, msg: Any) -> None:
-        yaw = self.geo.yaw_rad if self.yaw_rad is None else self.yaw_rad
-        self.proximity.update(msg, yaw, self.link.batch_time)
+    def _on_datagram_end_locked(self) -> None:
+        if self._pending_dets:
+            with self._cond:
+                self._on_datagram_end()
 
-    def _on_named_value_int(self, msg: Any) -> None:
-        pid = parse_detection(msg, self.settings.detector_component)
-        if pid is None:
-            return
-        self.detection_msgs += 1
-        if not self._in_transit:
-            if self.cell is not None:
-                self._record_detection(self.cell, pid)
-            return
-        frm = self._from_cell
-        if frm is not None and pid in self._dets_by_cell.get(frm, ()):
-            return  # a repeat for the patient of the cell being left
-        self._transit_dets.append(pid)
-
-    def _set_offset(self, north: float, east: float, source: str) -> None:
-        if not self.settings.use_home_offset:
-            return
-        dn = north if abs(north) >= 0.05 else 0.0  # below lat/lon resolution: rounding noise
-        de = east if abs(east) >= 0.05 else 0.0
-        self.local_offset = (dn, de)
-        self.local_offset_source = source
-        if self._raw_local is not None:
-            x, y, z = self._raw_local
-            self.position_ned = (x + dn, y + de, z)
+    def _reported_ned(self) -> tuple[float, float, float] | None:
+        return self._wire_ned
 
     # -- MAVSDK telemetry (MAVSDK's callback thread) ------------------------------------------
 
@@ -333,16 +306,13 @@ class MavsdkVehicle(VehicleTelemetry):
             return True
 
     def wait_until(self, pred: Any, timeout_s: float, what: str) -> None:
-        if not self._wait(pred, time.monotonic() + timeout_s):
+        ok = self._wait(lambda: self._mode_left or pred(), time.monotonic() + timeout_s)
+        self._check_mode(f"waiting for {what}")
+        if not ok:
             raise BridgeError(
                 f"timed out after {timeout_s:g} s waiting for {what} on {self.link.url}"
                 + self._recent_text_hint()
             )
-
-    def _recent_text_hint(self, window_s: float = 5.0) -> str:
-        now = time.monotonic()
-        texts = [t for (ts, _sev, t) in list(self.statustexts) if now - ts <= window_s]
-        return f" (vehicle says: {texts[-1]})" if texts else ""
 
     def wait_position(self) -> tuple[float, float, float]:
         self.wait_until(
@@ -363,12 +333,15 @@ class MavsdkVehicle(VehicleTelemetry):
 
     def send(self, msg: Any) -> None:
         """A pymavlink message on the same socket, beside MAVSDK (fire-and-forget commands of
-        the link-loss guard); it is in the ``.tlog`` like everything else."""
+        the link-loss guard); it is in the ``.tlog`` like everything else. A DO_SET_MODE tells
+        the mode watch which mode the bridge asked for."""
+        if msg.get_msgId() == COMMAND_LONG_ID and msg.command == MAV_CMD_DO_SET_MODE:
+            self._expect(self.flavour.custom_mode_of(msg.param1, msg.param2, msg.param3))
         self.mlink.send_pymavlink(msg)
 
-    def to_vehicle_ne(self, north: float, east: float) -> tuple[float, float]:
-        dn, de = self.local_offset
-        return (north - dn, east - de)
+    def _expect(self, custom_mode: int) -> None:
+        with self._cond:  # the tap's heartbeat handler reads the same state
+            self.expect_mode(custom_mode)
 
     # -- commands through MAVSDK --------------------------------------------------------------
 
@@ -394,9 +367,6 @@ class MavsdkVehicle(VehicleTelemetry):
 
     # -- the planner's API --------------------------------------------------------------------
 
-    def set_known_blocked(self, cells: Iterable[tuple[int, int]]) -> None:
-        self.known_blocked = {tuple(c) for c in cells}  # type: ignore[misc]
-
     def prepare(self, altitude_m: float) -> None:
         """Arm (``Action.arm``), take off (``Action.takeoff``), enter offboard at ``altitude_m``
         above the current position (``Offboard.start``) and centre on the current cell."""
@@ -413,6 +383,8 @@ class MavsdkVehicle(VehicleTelemetry):
         with self._ctl:
             self.altitude_m = float(altitude_m)
             self._kick()
+            with self._cond:
+                self._forget_mode()  # taking control (back) deliberately, from any mode
             n, e, _ = self.wait_position()
             if s.use_home_offset and self.local_offset_source is None:
                 # MAVSDK asks for HOME_POSITION itself; the tap places the local frame with it
@@ -464,18 +436,21 @@ class MavsdkVehicle(VehicleTelemetry):
             self._fly(cell, from_cell=cell)
 
     def _start_offboard(self) -> None:
+        self._expect(_OFFBOARD)
         self._call("Offboard.start", self.offboard.start)
-        want = PX4.modes["OFFBOARD"]
-        self.wait_until(lambda: self.custom_mode == want, 3.0, "the heartbeat to show OFFBOARD")
+        self.wait_until(
+            lambda: self.custom_mode == _OFFBOARD, 3.0, "the heartbeat to show OFFBOARD"
+        )
         self._offboard_on = True
         self._held_by_watchdog = False
 
     def _resume_after_stall(self) -> None:
         """The watchdog stopped offboard (HOLD): take control back only if nobody else did."""
-        if self.custom_mode != PX4.modes["HOLD"]:
-            raise BridgeError(
+        if self.custom_mode != _HOLD:
+            raise ModeChanged(
                 f"the vehicle left HOLD (now {self.mode}) while the planner was stalled: someone "
-                "else has control, the planner does not take it back"
+                "else has control, the planner does not take it back (prepare() does)",
+                mode=self.mode,
             )
         assert self.cell is not None and self.altitude_m is not None
         n, e, d = self.geo.cell_to_ned(self.cell[0], self.cell[1], self.altitude_m)
@@ -490,43 +465,18 @@ class MavsdkVehicle(VehicleTelemetry):
             raise BridgeError("call prepare() before goto_cell()")
         with self._ctl:
             self._kick()
-            cur = self.cell
-            gate = check_setpoint(
-                self.geo,
-                self.safety,
-                x,
-                y,
-                self.altitude_m,
-                self.known_blocked,
-                self.sensed_blocked,
-                cur,
-                self.settings.adjacent_only,
-            )
-            if not gate.allowed:
-                self.gate_refusals[gate.reason] = self.gate_refusals.get(gate.reason, 0) + 1
-                return CellOutcome(
-                    cur, False, True, [], self._neighbours(cur), time.perf_counter() - t0,
-                    0, gate.reason, False,
-                )  # fmt: skip
+            if not self._held_by_watchdog:  # a HOLD of our own watchdog is resumed below
+                self._check_mode_before_step()
+            bump = self._gate(x, y, t0)
+            if bump is not None:
+                return bump
             if self._held_by_watchdog:
                 self._resume_after_stall()
-            out = self._fly((int(x), int(y)), from_cell=cur)
+            out = self._fly((int(x), int(y)), from_cell=self.cell)
             out.elapsed_s = time.perf_counter() - t0
             return out
 
     def _fly(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
-        with self._cond:
-            self._in_transit, self._from_cell, self._transit_dets = True, from_cell, []
-        try:
-            return self._fly_inner(target, from_cell)
-        finally:
-            with self._cond:
-                self._in_transit = False
-                for pid in self._transit_dets:  # only on an exception: keep the find here
-                    self._record_detection(from_cell, pid)
-                self._transit_dets = []
-
-    def _fly_inner(self, target: tuple[int, int], from_cell: tuple[int, int]) -> CellOutcome:
         s = self.settings
         assert self.altitude_m is not None
         n, e, d = self.geo.cell_to_ned(target[0], target[1], self.altitude_m)
@@ -535,11 +485,10 @@ class MavsdkVehicle(VehicleTelemetry):
         retries = 0
         with self._cond:
             blocked_before = self._blocked_events
+            self._arrive_at, self._arrive_ms = (n, e, radius2), None
         t_send = time.monotonic()
 
-        def arrived_or_refused() -> bool:
-            if self._blocked_events != blocked_before:
-                return True
+        def arrived() -> bool:
             p = self.position_ned
             return (
                 self._pos_wire >= t_send
@@ -547,79 +496,59 @@ class MavsdkVehicle(VehicleTelemetry):
                 and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
             )
 
-        self._setpoint(n, e, d)
-        self.setpoints_sent += 1
-        while not self._wait(arrived_or_refused, time.monotonic() + timeout):
-            if retries >= s.max_retries:
-                break
-            retries += 1
-            self.retries += 1
+        def done() -> bool:  # arrived, refused, or the vehicle left offboard on its own
+            return self._blocked_events != blocked_before or self._mode_left or arrived()
+
+        try:
             self._setpoint(n, e, d)
             self.setpoints_sent += 1
-        with self._cond:
-            refused = self._blocked_events != blocked_before
-            p = self.position_ned
-            moved_pos = self._pos_wire >= t_send
-        arrived = (
-            not refused
-            and moved_pos
-            and p is not None
-            and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= radius2
-        )
+            while not self._wait(done, time.monotonic() + timeout):
+                if retries >= s.max_retries:
+                    break
+                retries += 1
+                self.retries += 1
+                self._setpoint(n, e, d)
+                self.setpoints_sent += 1
+            with self._cond:
+                self._check_mode(f"flying to cell {target}")
+                refused = self._blocked_events != blocked_before
+                reached = not refused and arrived()
+                moved_pos = self._pos_wire >= t_send
+                since_ms = (self._arrive_ms or 0) if reached else 0
+        finally:
+            with self._cond:
+                self._arrive_at = None
         if refused:
             self.vehicle_refusals += 1
             self.sensed_blocked.add(target)
             return self._stay(from_cell, retries, "vehicle_refused")
-        if not arrived:
-            if p is None or not moved_pos:
-                raise LinkLost(
-                    f"no position from the vehicle on {self.link.url} for "
-                    f"{timeout * (retries + 1):.1f} s while flying to cell {target}"
-                )
-            where = self.geo.ned_to_cell(p[0], p[1])
-            if where == from_cell and where != target:
-                return self._stay(from_cell, retries, "no_progress")
-            if where != target:
-                raise BridgeError(
-                    f"the vehicle did not reach cell {target} after {retries} resends; it is "
-                    f"nearest cell {where} ({p[0]:.1f} m N, {p[1]:.1f} m E)"
-                )
+        if not reached:
+            early = self._no_arrival(target, from_cell, retries, timeout, moved_pos)
+            if early is not None:
+                return early
         since = t_send
-        if not math.isinf(s.speed_mps):
-            since = self._wait_centre(n, e)
+        if reached and not math.isinf(s.speed_mps):
+            since, since_ms = self._wait_centre(n, e)
         if s.settle_s > 0:
-            self._wait(lambda: False, time.monotonic() + s.settle_s)
-        if self.proximity.stale(since):
+            self._wait(lambda: self._mode_left, time.monotonic() + s.settle_s)
+        if self.proximity.stale(since, since_ms):
             self._want_senses = True
             try:
                 self._wait(
-                    lambda: not self.proximity.stale(since), time.monotonic() + s.sense_timeout_s
+                    lambda: self._mode_left or not self.proximity.stale(since, since_ms),
+                    time.monotonic() + s.sense_timeout_s,
                 )
             finally:
                 self._want_senses = False
         with self._cond:
+            self._check_mode(f"taking the senses of cell {target}")
             self.cell = target
-            for pid in self._transit_dets:
-                self._record_detection(target, pid)
-            self._transit_dets = []
-            fresh = [self.proximity.stamp[a] >= since for a in range(N_DIRECTIONS)]
-            blocked = list(self.proximity.blocked)
-            dets = list(self._dets_by_cell.get(target, ()))
-        for a in range(N_DIRECTIONS):
-            if fresh[a]:
-                c = neighbour_cell(target[0], target[1], a)
-                if blocked[a]:
-                    self.sensed_blocked.add(c)
-                else:
-                    self.sensed_blocked.discard(c)  # dynamic obstacles move away too
-        return CellOutcome(
-            target, target != from_cell, False, dets, self._neighbours(target), 0.0, retries,
-            "", True,
-        )  # fmt: skip
+            self._take_senses(target, since, since_ms)
+            return self._arrived_outcome(target, from_cell, retries)
 
-    def _wait_centre(self, n: float, e: float) -> float:
+    def _wait_centre(self, n: float, e: float) -> tuple[float, int]:
         """Moving vehicle: wait (at most approach_s) for a position near the centre; the senses
-        count from the wire time of the position that showed it (the tap's stamp)."""
+        count from the wire time (and the vehicle's clock) of the position that showed it."""
         s = self.settings
         r2 = (s.centre_frac * self.geo.cell_m) ** 2
 
@@ -628,17 +557,8 @@ class MavsdkVehicle(VehicleTelemetry):
             return p is not None and (p[0] - n) ** 2 + (p[1] - e) ** 2 <= r2
 
         if self._wait(at_centre, time.monotonic() + s.approach_s(self.geo.cell_m)):
-            return min(self._tap_pos_time, self._pos_time)
-        return time.monotonic()
-
-    def _stay(self, cell: tuple[int, int], retries: int, reason: str) -> CellOutcome:
-        with self._cond:
-            for pid in self._transit_dets:
-                self._record_detection(cell, pid)
-            self._transit_dets = []
-        return CellOutcome(
-            cell, False, True, [], self._neighbours(cell), 0.0, retries, reason, True
-        )
+            return min(self._tap_pos_time, self._pos_time), self._pos_boot_ms
+        return time.monotonic(), self._pos_boot_ms
 
     def sense(self) -> SenseReport:
         """Current cell, blocked neighbours and the patients detected there so far."""
@@ -662,6 +582,7 @@ class MavsdkVehicle(VehicleTelemetry):
             # first (PX4 HOLD, stream ends), then change mode
             if self._offboard_on:
                 self._offboard_on = False
+                self._expect(_HOLD)
                 try:
                     self._call("Offboard.stop", self.offboard.stop)
                 except BridgeError:
@@ -669,14 +590,13 @@ class MavsdkVehicle(VehicleTelemetry):
                     # end action below matters more than the HOLD on the way to it
                     if act == "hold":
                         raise
+            want = {"rtl": _RTL, "land": _LAND, "hold": _HOLD}[act]
+            self._expect(want)  # the bridge's own mode change: no ModeChanged
             if act == "rtl":
                 self._call("Action.return_to_launch", self.action.return_to_launch)
-                want = PX4.modes["RTL"]
             elif act == "land":
                 self._call("Action.land", self.action.land)
-                want = PX4.modes["LAND"]
             else:
-                want = PX4.modes["HOLD"]
                 if self.custom_mode != want:
                     self._call("Action.hold", self.action.hold)
             self.wait_until(
@@ -690,8 +610,8 @@ class MavsdkVehicle(VehicleTelemetry):
         while not self._closed:
             time.sleep(period)
             wd = self.settings.watchdog_s
-            if wd is None or not self._offboard_on:
-                continue
+            if wd is None or not self._offboard_on or self._mode_left:
+                continue  # (never command HOLD over a pilot who took the vehicle)
             if time.monotonic() - self._last_kick <= wd:
                 continue
             # a planner call in progress is not a stall: never fight it for the lock
@@ -705,6 +625,7 @@ class MavsdkVehicle(VehicleTelemetry):
                 self._offboard_on = False
                 self._held_by_watchdog = True
                 self.watchdog_holds += 1
+                self._expect(_HOLD)  # our own HOLD: no mode change by the vehicle
                 try:
                     # HOLD where it is and end MAVSDK's stream of the stale setpoint; async,
                     # so a dead link cannot hold the lock for MAVSDK's command timeout
@@ -746,13 +667,15 @@ def connect_mavsdk_vehicle(
     known_blocked: Iterable[tuple[int, int]] = (),
     sysid: int | None = None,
     notice: Any = None,
+    tlog_append: bool = False,
 ) -> MavsdkVehicle:
     """:func:`bridge.vehicle.connect_vehicle` through MAVSDK (same arguments; URLs as the
     pymavlink backend takes them, or MAVSDK's spellings). PX4 only.
 
     ``signing_key`` (32 bytes or a passphrase, as for the pymavlink backend): MAVSDK itself
     cannot sign, so our transport does (:meth:`MavsdkLink.setup_signing`); this is said at
-    start on ``notice`` (default stderr), never done silently."""
+    start on ``notice`` (default stderr), never done silently. ``tlog_append`` continues an
+    existing ``.tlog`` at a path (a resumed flight), as for the pymavlink backend."""
     if flavour is not None and flavour.strip().lower() != "px4":
         raise BridgeError(
             f"the mavsdk backend flies PX4 only (Offboard); --autopilot {flavour} needs "
@@ -766,7 +689,7 @@ def connect_mavsdk_vehicle(
         writer, owns = tlog, False
     else:
         try:
-            writer, owns = TlogWriter(tlog), True
+            writer, owns = TlogWriter(tlog, append=tlog_append), True
         except OSError as e:
             raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
     mlink: MavsdkLink | None = None
