@@ -530,3 +530,84 @@ def test_mavsdk_flies_a_mavsdk_style_url(tmp_path: Path, mock: Any) -> None:
         assert v.goto_cell(0, 1).moved
     finally:
         v.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# parity: restore, tlog append, detections by reported position, the mode watch
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_restore_and_a_find_reported_elsewhere(tmp_path: Path, mock: Any, backend: str) -> None:
+    """``restore`` (a resumed flight): the sensed cells gate without traffic, and a patient
+    found before at another cell stays there: its report at (3, 3) is ignored and counted."""
+    v = _vehicle(backend, mock, tmp_path)
+    try:
+        v.prepare(15.0)
+        pid = int(mock.autopilot.patient_of[3 * mock.geo.width + 3])
+        assert pid >= 0
+        v.restore(sensed_blocked=[(1, 0)], detections=[((0, 1), pid)])
+        out = v.goto_cell(1, 0)
+        assert out.reason == "sensed_blocked" and not out.sent
+        for c in [(0, 1), (1, 1), (2, 1), (2, 2), (2, 3), (3, 3)]:
+            out = v.goto_cell(*c)
+            assert out.moved and out.cell == c, out
+        assert out.detections == [] and v.found == {pid: (0, 1)}
+        assert v.counters["detections_elsewhere"] >= 1
+        assert v.sense().detections == []
+    finally:
+        v.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_tlog_append(tmp_path: Path, mock: Any, backend: str) -> None:
+    log = tmp_path / "a.tlog"
+    counts = []
+    for append in (False, True):
+        v = _connect(backend)(
+            mock.url, mock.geo, tlog=log, tlog_append=append, heartbeat_timeout_s=5.0
+        )
+        time.sleep(0.3)
+        v.close()
+        counts.append([r.timestamp_us for r in read_tlog(log)])
+    first, both = counts
+    assert len(both) > len(first) > 0 and both[: len(first)] == first
+
+
+def _other_gcs_hold(url: str) -> None:
+    """A second ground station (system 254, its own socket) puts the vehicle in HOLD."""
+    from pymavlink import mavutil
+
+    gcs = mavutil.mavlink_connection(url, source_system=254, source_component=190)
+    try:
+        for _ in range(3):
+            gcs.mav.command_long_send(1, 1, 176, 0, 1 | 128, 4, 3, 0, 0, 0, 0)
+            time.sleep(0.05)
+    finally:
+        gcs.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_mode_changed_by_another_gcs(tmp_path: Path, mock: Any, backend: str) -> None:
+    from bridge.errors import ModeChanged
+
+    v = _vehicle(backend, mock, tmp_path)
+    try:
+        v.prepare(15.0)
+        assert v.goto_cell(0, 1).moved and v.in_setpoint_mode
+        _other_gcs_hold(mock.url)
+        end = time.monotonic() + 3.0
+        while v.mode_left_by_vehicle is None and time.monotonic() < end:
+            v.pump(0.1)
+        assert v.mode_left_by_vehicle == "HOLD" and not v.in_setpoint_mode
+        time.sleep(0.2)  # MAVSDK's own stream ends when the heartbeat leaves offboard
+        n = _out_setpoints(v)
+        with pytest.raises(ModeChanged) as ei:
+            v.goto_cell(1, 1)
+        assert ei.value.mode == "HOLD"
+        time.sleep(0.4)
+        assert _out_setpoints(v) == n  # nothing streamed or sent over the other GCS's HOLD
+        assert mock.autopilot.mode == "HOLD" and v.counters["mode_changes_by_vehicle"] == 1
+        v.prepare(15.0)  # the operator hands control back
+        assert v.in_setpoint_mode and v.goto_cell(1, 1).moved
+    finally:
+        v.close()

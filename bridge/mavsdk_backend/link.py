@@ -173,6 +173,11 @@ class MavsdkLink:
         self.reader_error: str | None = None
         self._signing: Any = None  # pymavlink's signing state once setup_signing() ran
         self.unsigned_dropped = 0  # MAVSDK packets that could not be signed (not sent)
+        # MAVSDK's packets by message id that must not go out now (None: all go): MAVSDK keeps
+        # streaming its offboard setpoint after the vehicle left OFFBOARD on its own, and
+        # Offboard.stop would command HOLD over the pilot; the transport withholds them
+        self.withhold: Callable[[int], bool] | None = None
+        self.withheld = 0
         # packets that only the tap reads (MAVSDK's plugins we use ignore them): not handed
         # to MAVSDK, which saves it parsing five of the seven packets of every grid step.
         # None hands MAVSDK everything (e.g. for one's own MavlinkDirect subscriptions).
@@ -222,7 +227,11 @@ class MavsdkLink:
                 if self._closed:
                     return
                 signing = self._signing
+                withhold = self.withhold
                 for msgid, raw in split_packets(data):
+                    if withhold is not None and withhold(msgid):
+                        self.withheld += 1
+                        continue
                     pkt = raw
                     if signing is not None:
                         signed = sign_v2_packet(raw, signing)

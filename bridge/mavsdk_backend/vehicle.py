@@ -189,6 +189,8 @@ class MavsdkVehicle(VehicleTelemetry):
         }
         mlink.on_message = self._on_message
         self.link.on_datagram_end = self._on_datagram_end_locked
+        # the vehicle left OFFBOARD on its own: MAVSDK's setpoint stream must not go on
+        mlink.withhold = lambda msgid: self._mode_left and msgid == SET_POSITION_TARGET_LOCAL_NED
         self._pos_sub = self.telemetry.subscribe_position_velocity_ned(self._on_position)
         self._watchdog = threading.Thread(target=self._watch, name="mavsdk-watchdog", daemon=True)
         self._watchdog.start()
@@ -219,6 +221,7 @@ class MavsdkVehicle(VehicleTelemetry):
             "watchdog_pauses": self.watchdog_holds,
             "planner_stalls": self.watchdog_holds,
             "offboard_resumes": self.offboard_resumes,
+            "stream_paused_by_mode": ml.withheld,
             "ignored_msgs": self.ignored_msgs + ml.not_fed,
             "detection_msgs": self.detection_msgs,
             "detections_elsewhere": self.detections_elsewhere,
@@ -264,6 +267,10 @@ class MavsdkVehicle(VehicleTelemetry):
             dn, de = self.local_offset
             self._wire_ned = (msg.x + dn, msg.y + de, msg.z)
             self._note_position(msg.x + dn, msg.y + de, int(msg.time_boot_ms))
+            if self._pending_dets:
+                # placed now, not at the datagram's end: MAVSDK gets this position next and
+                # may answer the step with it before the datagram is done
+                self._on_datagram_end()
 
     def _on_datagram_end_locked(self) -> None:
         if self._pending_dets:
