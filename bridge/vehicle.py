@@ -251,8 +251,42 @@ class VehicleTelemetry:
     def mode(self) -> str:
         return self.flavour.mode_name(self.custom_mode)
 
+    @property
+    def last_heartbeat_age_s(self) -> float:
+        """Seconds since the vehicle's last heartbeat (link-loss watch, issue 5)."""
+        return time.monotonic() - self.link.last_vehicle_heartbeat
+
     def link_ok(self) -> bool:
         return self.last_heartbeat_age_s < self.safety.link_timeout_s
+
+    def _check_prepare(self, altitude_m: float) -> None:
+        """prepare()'s checks, before any command goes out."""
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise BridgeError(f"flight altitude {altitude_m!r} must be a positive number")
+        if altitude_m > self.safety.max_alt_m:
+            raise BridgeError(
+                f"flight altitude {altitude_m:g} m is above the mission's "
+                f"maximum of {self.safety.max_alt_m:g} m"
+            )
+        if not self.armed and not self.arm:
+            raise BridgeError(NOT_ARMED_MESSAGE)
+
+    def _cell_after_prepare(self) -> tuple[int, int]:
+        """The cell the vehicle is in once it flies at the search altitude (must be a grid
+        cell)."""
+        assert self.position_ned is not None
+        n, e, _ = self.position_ned
+        cell = self.geo.ned_to_cell(n, e)
+        if not self.geo.in_grid(*cell):
+            raise BridgeError(
+                f"the vehicle is {n:.1f} m north, {e:.1f} m east of the mission origin, outside "
+                f"the {self.geo.width}x{self.geo.height} grid; fly it into the area first"
+            )
+        return cell
+
+    def _close_tlog(self) -> None:
+        if self._owns_tlog and self.tlog is not None:
+            self.tlog.close()
 
     # -- the mode watch -------------------------------------------------------------------------
 
@@ -636,11 +670,6 @@ class Vehicle(VehicleTelemetry):
         return self.flavour.name
 
     @property
-    def last_heartbeat_age_s(self) -> float:
-        """Seconds since the vehicle's last heartbeat (link-loss watch, issue 5)."""
-        return time.monotonic() - self.link.last_vehicle_heartbeat
-
-    @property
     def counters(self) -> dict[str, Any]:
         ln = self.link
         return {
@@ -849,28 +878,13 @@ class Vehicle(VehicleTelemetry):
 
     def prepare(self, altitude_m: float) -> None:
         """Bring the vehicle to a flyable state at ``altitude_m`` and centre it on its cell."""
-        if not (math.isfinite(altitude_m) and altitude_m > 0):
-            raise BridgeError(f"flight altitude {altitude_m!r} must be a positive number")
-        if altitude_m > self.safety.max_alt_m:
-            raise BridgeError(
-                f"flight altitude {altitude_m:g} m is above the mission's "
-                f"maximum of {self.safety.max_alt_m:g} m"
-            )
-        if not self.armed and not self.arm:
-            raise BridgeError(NOT_ARMED_MESSAGE)  # before any command goes out
+        self._check_prepare(altitude_m)
         self.altitude_m = float(altitude_m)
         self.keepalive.kick()
         self._forget_mode()  # taking control (back) deliberately, from whatever mode it is in
         self._locate_local_frame()
         self.flavour.prepare(self.altitude_m, self.arm)
-        assert self.position_ned is not None
-        n, e, _ = self.position_ned
-        cell = self.geo.ned_to_cell(n, e)
-        if not self.geo.in_grid(*cell):
-            raise BridgeError(
-                f"the vehicle is {n:.1f} m north, {e:.1f} m east of the mission origin, outside "
-                f"the {self.geo.width}x{self.geo.height} grid; fly it into the area first"
-            )
+        cell = self._cell_after_prepare()
         self.cell = cell
         # centre on the cell: the arrival also makes the vehicle report its senses there
         self._fly(cell, from_cell=cell)
@@ -1117,8 +1131,7 @@ class Vehicle(VehicleTelemetry):
         self.keepalive.stop()
         self.flavour.close()
         self.link.close()
-        if self._owns_tlog and self.tlog is not None:
-            self.tlog.close()
+        self._close_tlog()
 
     def __enter__(self) -> Vehicle:
         return self
@@ -1130,6 +1143,18 @@ def signing_key_from(secret: bytes | str) -> bytes:
         return bytes(secret)
     raw = secret.encode("utf-8") if isinstance(secret, str) else bytes(secret)
     return hashlib.sha256(raw).digest()
+
+
+def open_tlog(
+    tlog: str | os.PathLike[str] | TlogWriter | None, append: bool = False
+) -> tuple[TlogWriter | None, bool]:
+    """A path becomes a writer the vehicle owns (closes); a writer or None stays the caller's."""
+    if isinstance(tlog, TlogWriter) or tlog is None:
+        return tlog, False
+    try:
+        return TlogWriter(tlog, append=append), True
+    except OSError as e:
+        raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
 
 
 def connect_vehicle(
@@ -1156,13 +1181,7 @@ def connect_vehicle(
     picks one vehicle on a shared link; ``tlog_append`` continues an existing ``.tlog`` at a
     path (a resumed flight) instead of starting it afresh.
     """
-    if isinstance(tlog, TlogWriter) or tlog is None:
-        writer, owns = tlog, False
-    else:
-        try:
-            writer, owns = TlogWriter(tlog, append=tlog_append), True
-        except OSError as e:
-            raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
+    writer, owns = open_tlog(tlog, tlog_append)
     link: Link | None = None
     try:
         link = Link(url, tlog=writer)

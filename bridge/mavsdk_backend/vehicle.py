@@ -39,7 +39,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from bridge.errors import BridgeError, ModeChanged
-from bridge.flavours.base import NOT_ARMED_MESSAGE, climb_timeout_s
+from bridge.flavours.base import climb_timeout_s
 from bridge.flavours.px4 import PX4
 from bridge.geo import GeoFrame
 from bridge.mavlink import AUTOPILOT_COMPONENT_ID
@@ -53,6 +53,7 @@ from bridge.vehicle import (
     CellOutcome,
     SenseReport,
     VehicleTelemetry,
+    open_tlog,
     signing_key_from,
 )
 
@@ -196,11 +197,6 @@ class MavsdkVehicle(VehicleTelemetry):
         self._watchdog.start()
 
     # -- properties ---------------------------------------------------------------------------
-
-    @property
-    def last_heartbeat_age_s(self) -> float:
-        """Seconds since the vehicle's last heartbeat (link-loss watch)."""
-        return time.monotonic() - self.link.last_vehicle_heartbeat
 
     @property
     def counters(self) -> dict[str, Any]:
@@ -377,15 +373,7 @@ class MavsdkVehicle(VehicleTelemetry):
     def prepare(self, altitude_m: float) -> None:
         """Arm (``Action.arm``), take off (``Action.takeoff``), enter offboard at ``altitude_m``
         above the current position (``Offboard.start``) and centre on the current cell."""
-        if not (math.isfinite(altitude_m) and altitude_m > 0):
-            raise BridgeError(f"flight altitude {altitude_m!r} must be a positive number")
-        if altitude_m > self.safety.max_alt_m:
-            raise BridgeError(
-                f"flight altitude {altitude_m:g} m is above the mission's "
-                f"maximum of {self.safety.max_alt_m:g} m"
-            )
-        if not self.armed and not self.arm:
-            raise BridgeError(NOT_ARMED_MESSAGE)  # before any command goes out
+        self._check_prepare(altitude_m)
         s = self.settings
         with self._ctl:
             self.altitude_m = float(altitude_m)
@@ -430,15 +418,7 @@ class MavsdkVehicle(VehicleTelemetry):
                 climb_s,
                 f"the vehicle to reach {altitude_m:g} m altitude",
             )
-            assert self.position_ned is not None
-            n, e, _ = self.position_ned
-            cell = self.geo.ned_to_cell(n, e)
-            if not self.geo.in_grid(*cell):
-                raise BridgeError(
-                    f"the vehicle is {n:.1f} m north, {e:.1f} m east of the mission origin, "
-                    f"outside the {self.geo.width}x{self.geo.height} grid; fly it into the area "
-                    "first"
-                )
+            cell = self._cell_after_prepare()
             self.cell = cell
             self._fly(cell, from_cell=cell)
 
@@ -653,8 +633,7 @@ class MavsdkVehicle(VehicleTelemetry):
             self._watchdog.join(timeout=1.0)
         self.mlink.on_message = None
         self.mlink.close()
-        if self._owns_tlog and self.tlog is not None:
-            self.tlog.close()
+        self._close_tlog()
 
     def __enter__(self) -> MavsdkVehicle:
         return self
@@ -692,13 +671,7 @@ def connect_mavsdk_vehicle(
         import mavsdk  # noqa: F401
     except ImportError as e:
         raise BridgeError("the mavsdk backend needs the mavsdk package (4.x)") from e
-    if isinstance(tlog, TlogWriter) or tlog is None:
-        writer, owns = tlog, False
-    else:
-        try:
-            writer, owns = TlogWriter(tlog, append=tlog_append), True
-        except OSError as e:
-            raise BridgeError(f"cannot write the telemetry log {tlog}: {e.strerror or e}") from e
+    writer, owns = open_tlog(tlog, tlog_append)
     mlink: MavsdkLink | None = None
     signing = "off"
     try:
