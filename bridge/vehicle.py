@@ -26,9 +26,15 @@ heartbeat, and PX4's setpoint stream).
    reason="no_progress"``: a timeout under packet loss is no obstacle; only the vehicle's
    refusal or a proximity reading marks a cell blocked); anywhere else is an error.
 
-Senses for the new cell (``neighbours_blocked`` in action order, ``detections``) are those that
-arrived after the setpoint (the instant mock sends them just before its arrival position, in the
-same datagram); directions that have a sensor but no fresh reading are waited for, up to
+Senses for the new cell (``neighbours_blocked`` in action order, ``detections``) are the readings
+made there. When the vehicle stamps its messages (the autopilot's ``time_boot_ms``, as the mock,
+PX4 and ArduPilot do) a DISTANCE_SENSOR/OBSTACLE_DISTANCE counts only if it was made at or after
+the first position report inside the target radius (the arrival): under latency a reading made
+at the old cell can arrive after the setpoint, even after the arrival, and must not mark a free
+neighbour blocked. Unstamped ones (0, or a companion computer's own clock) count when received
+after the setpoint (the instant mock sends them just before its arrival position, in the same
+datagram). A reading older than the one held for its direction (reordered) is dropped.
+Directions that have a sensor but no fresh reading are waited for, up to
 ``sense_timeout_s``, asking for them again every ``keepalive_s`` (counted as ``sense_requests``)
 in case the arrival bundle was lost: the instant mock by repeating the setpoint (it re-sends
 senses and position), a moving vehicle by MAV_CMD_REQUEST_MESSAGE.
@@ -47,6 +53,23 @@ A moving vehicle (finite ``speed_mps``) counts as arrived inside the acceptance 
 of the cell centre, while it (and the mock in real time) reports the new cell's senses at the
 centre: the step then waits, at most ``approach_s``, for a position within ``centre_frac`` of a
 cell from the centre and takes the senses from then on. ``settle_s`` adds a dwell.
+
+Mode watch: the vehicle may leave the setpoint mode (PX4 OFFBOARD, ArduPilot GUIDED) on its
+own: a pilot's RC switch, another ground station, its failsafe (battery, geofence, offboard
+loss). The bridge keeps the mode it last asked for (each DO_SET_MODE it sends, whoever calls:
+``prepare()``, ``finish()``, the flight's link-loss action through ``send``); a heartbeat showing
+another mode once the setpoint mode was confirmed is the vehicle's doing (a heartbeat sent
+before the confirming one and overtaken on the link is not). It is never fought: ``goto_cell``
+raises :class:`~bridge.errors.ModeChanged` (``.mode`` = the new mode's name) before any setpoint
+when the last heartbeat shows another mode (armed), and within a step as soon as a heartbeat
+shows it; the PX4 stream and ArduPilot's stall hold send nothing meanwhile. The flight can check
+``in_setpoint_mode`` / ``mode_left_by_vehicle`` between steps (no traffic, as of the last
+message read). ``prepare()`` retakes the setpoint mode deliberately (operator hands back,
+resume) and clears the watch.
+
+ArduPilot take-off: if the NAV_TAKEOFF ACK is lost, the resend is refused (the vehicle takes
+off only from the ground, and it is already climbing); a refusal while the vehicle is airborne
+(:meth:`Vehicle.airborne`) is taken as that, and ``prepare()`` waits for the altitude.
 """
 
 from __future__ import annotations

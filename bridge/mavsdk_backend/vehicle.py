@@ -12,9 +12,13 @@ What goes through which MAVSDK plugin (docs/BACKENDS.md has the table):
   vehicle's local frame (HOME_POSITION / GPS_GLOBAL_ORIGIN), yaw and the heartbeat mode - is read
   by our tap on the same byte stream (:mod:`bridge.mavsdk_backend.link`), before MAVSDK gets it.
 
-Step semantics, safety gates, detections and senses are those of the pymavlink backend (see
-:mod:`bridge.vehicle`): the gate (:func:`bridge.safety.check_setpoint`) refuses a cell without any
-traffic; an arrival is a position report newer than the setpoint inside the acceptance radius.
+Step semantics, safety gates, detections (by the reported position: the tap's position packet),
+senses (dated by the vehicle's clock), ``restore`` and the mode watch (``ModeChanged``) are those
+of the pymavlink backend, in the shared :class:`bridge.vehicle.VehicleTelemetry` (see
+:mod:`bridge.vehicle`): the gate (:func:`bridge.safety.check_setpoint`) refuses a cell without
+any traffic; an arrival is a position report newer than the setpoint inside the acceptance
+radius. MAVSDK goes on streaming its setpoint after PX4 left OFFBOARD on its own: the transport
+withholds it then (``Offboard.stop`` would command HOLD over the pilot).
 
 Where MAVSDK differs, the backend makes up for it:
 
@@ -25,7 +29,8 @@ Where MAVSDK differs, the backend makes up for it:
 * **MAVSDK keeps streaming the last setpoint** whatever the Python side does: a watchdog thread
   calls ``Offboard.stop_async()`` (PX4 HOLD, stream ends) when no planner call has come for
   ``settings.watchdog_s``. The next ``goto_cell`` re-enters offboard at the current cell, but
-  only if the vehicle is still in the HOLD we left it in (a pilot who took over keeps control).
+  only if the vehicle is still in the HOLD we left it in (a pilot who took over keeps control:
+  ``ModeChanged``).
 """
 
 from __future__ import annotations
