@@ -179,3 +179,15 @@ def test_unwritable_tlog(tmp_path):
         connect_vehicle(
             f"udpin:127.0.0.1:{free_port()}", GEO, tlog=blocker / "f.tlog", heartbeat_timeout_s=0.1
         )
+
+
+def test_error_kinds_the_flight_catches():
+    """The flight catches these by name: ModeChanged (with .mode) and CommandRefused (with the
+    MAV_RESULT) are BridgeErrors, so the CLI still prints them as one line."""
+    from bridge import CommandRefused, LinkLost, ModeChanged
+
+    e = ModeChanged("the vehicle left OFFBOARD for POSCTL", mode="POSCTL")
+    assert isinstance(e, BridgeError) and not isinstance(e, LinkLost)
+    assert e.mode == "POSCTL" and str(e).startswith("the vehicle left")
+    r = CommandRefused("autopilot refused MAV_CMD_NAV_TAKEOFF: FAILED", 22, 4, 1)
+    assert isinstance(r, BridgeError) and (r.command, r.result, r.attempt) == (22, 4, 1)
