@@ -536,28 +536,47 @@ def fuzz_checkpoint_resealed(data: bytes) -> None:
     fuzz_checkpoint(reseal(data))
 
 
-# Crashes found and reported, not yet fixed (fuzz/crashes/README.md): code we do not own. A
-# crash whose innermost project frame is in this file is "known" for that target; tests xfail
-# on known crashes only, and `fuzz.run --skip-known` fuzzes past them to look for new ones.
-KNOWN_BUGS: dict[str, str] = {
-    "knowledge_file": "planner/knowledge.py",
-    "knowledge_arrays": "planner/knowledge.py",
+# Crashes found and reported, not yet fixed (fuzz/crashes/README.md): code we do not own.
+# Per target, what a known crash looks like: an exception whose innermost project frame is in
+# the named file, or (for "one line" failures) a substring of our assertion's message. Tests
+# xfail on known crashes only; `fuzz.run --skip-known` fuzzes past them to look for new ones.
+# Delete an entry once its bug is fixed.
+KNOWN_BUGS: dict[str, tuple[str, ...]] = {
+    "knowledge_file": ("planner/knowledge.py",),
+    "knowledge_arrays": ("planner/knowledge.py",),
+    "checkpoint": ("planner/flight/checkpoint.py:OverflowError",),
+    "checkpoint_resealed": ("planner/flight/checkpoint.py:OverflowError",),
+    "mission_file": ("assert:not one line:unknown key",),
+    "mission_values": ("assert:not one line:unknown key",),
 }
+
+
+def _innermost_project_file(exc: BaseException) -> str | None:
+    tb, last = exc.__traceback__, None
+    root = str(ROOT).replace(os.sep, "/")
+    while tb is not None:
+        f = tb.tb_frame.f_code.co_filename.replace(os.sep, "/")
+        if "/fuzz/" not in f and f.startswith(root):
+            last = f
+        tb = tb.tb_next
+    return last
 
 
 def is_known_bug(name: str, exc: BaseException) -> bool:
     """Whether ``exc`` (raised by target ``name``) is one of the reported, unfixed crashes."""
-    where = KNOWN_BUGS.get(name)
-    if where is None or isinstance(exc, AssertionError):
-        return False
-    tb = exc.__traceback__
-    last = None
-    while tb is not None:
-        f = tb.tb_frame.f_code.co_filename.replace(os.sep, "/")
-        if "/fuzz/" not in f and f.startswith(str(ROOT).replace(os.sep, "/")):
-            last = f
-        tb = tb.tb_next
-    return last is not None and last.endswith(where)
+    for sig in KNOWN_BUGS.get(name, ()):
+        if sig.startswith("assert:"):
+            parts = sig.split(":")[1:]
+            if isinstance(exc, AssertionError) and all(p in str(exc) for p in parts):
+                return True
+            continue
+        if isinstance(exc, AssertionError):
+            continue
+        where, _, kind = sig.partition(":")
+        last = _innermost_project_file(exc)
+        if last is not None and last.endswith(where) and kind in ("", type(exc).__name__):
+            return True
+    return False
 
 
 def skipping_known(name: str, fn: Callable[[bytes], None]) -> Callable[[bytes], None]:

@@ -19,7 +19,10 @@ from fuzz.targets import TARGETS, is_known_bug, pack_chunks, reseal, split_chunk
 SEEDS = seeds()
 # the mock ticks its whole state machine per datagram: fewer inputs keep this file fast
 BUDGET = {"mock_datagram": 60, "mock_signed": 60}
-CRASHES = sorted((Path(__file__).resolve().parent.parent / "fuzz" / "crashes").glob("*.npz"))
+CRASH_DIR = Path(__file__).resolve().parent.parent / "fuzz" / "crashes"
+# saved reproducers are the files the loaders read; the target that reads each kind
+CRASH_TARGET = {".npz": "knowledge_file", ".qpck": "checkpoint", ".yaml": "mission_file"}
+CRASHES = sorted(p for p in CRASH_DIR.iterdir() if p.suffix in CRASH_TARGET)
 
 
 def mutants(seed_inputs: list[bytes], n: int, rnd: random.Random) -> list[bytes]:
@@ -69,10 +72,11 @@ def test_target_survives_seeds_and_mutations(name: str) -> None:
 @pytest.mark.parametrize("path", CRASHES, ids=[p.name for p in CRASHES])
 def test_reported_reproducers_are_fixed_or_still_known(path: Path) -> None:
     """Each saved reproducer: a clean error once fixed (then this passes), else a known bug."""
+    target = CRASH_TARGET[path.suffix]
     try:
-        TARGETS["knowledge_file"](path.read_bytes())
+        TARGETS[target](path.read_bytes())
     except Exception as exc:
-        assert is_known_bug("knowledge_file", exc), repr(exc)
+        assert is_known_bug(target, exc), repr(exc)
         pytest.xfail(f"not fixed yet: {exc!r}")
 
 
