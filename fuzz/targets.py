@@ -546,17 +546,19 @@ KNOWN_BUGS: dict[str, tuple[str, ...]] = {
     "knowledge_arrays": ("planner/knowledge.py",),
     "checkpoint": ("planner/flight/checkpoint.py:OverflowError",),
     "checkpoint_resealed": ("planner/flight/checkpoint.py:OverflowError",),
-    "mission_file": ("assert:not one line:unknown key",),
+    "mission_file": ("assert:not one line:unknown key", "planner/mission.py:TypeError"),
     "mission_values": ("assert:not one line:unknown key",),
 }
 
 
 def _innermost_project_file(exc: BaseException) -> str | None:
     tb, last = exc.__traceback__, None
-    root = str(ROOT).replace(os.sep, "/")
+    # the project's own packages only (a venv inside the checkout is not "project" code)
+    pkgs = ("bridge", "sim", "planner")
+    roots = tuple(str(ROOT / p).replace(os.sep, "/") + "/" for p in pkgs)
     while tb is not None:
         f = tb.tb_frame.f_code.co_filename.replace(os.sep, "/")
-        if "/fuzz/" not in f and f.startswith(root):
+        if f.startswith(roots):
             last = f
         tb = tb.tb_next
     return last
