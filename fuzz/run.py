@@ -124,6 +124,8 @@ def run_target(
     cmd = [sys.executable, "-m", "fuzz.run", "--child", name, "--", *flags, str(live)]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env["QP_FUZZ_SKIP_KNOWN"] = "1" if skip_known else "0"
+    # libFuzzer leaves by exit(), past atexit: keep the targets' scratch files in the run dir
+    env["QP_FUZZ_SCRATCH"] = str(workdir / "scratch")
     t0 = time.monotonic()
     # one stream, in order: atheris prints the Python traceback on stdout, libFuzzer on stderr
     proc = subprocess.run(

@@ -15,11 +15,13 @@ traffic of the mock and the bridge) lines up with how the bytes are cut into dat
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import io
 import json
 import math
 import os
+import shutil
 import socket
 import struct
 import sys
@@ -90,8 +92,14 @@ def _scratch(name: str) -> Path:
     """A file in a per-process scratch directory (RAM-backed where there is one)."""
     global _tmp
     if _tmp is None:
-        base = "/dev/shm" if os.path.isdir("/dev/shm") else None
-        _tmp = Path(tempfile.mkdtemp(prefix="qp-fuzz-", dir=base))
+        fixed = os.environ.get("QP_FUZZ_SCRATCH")  # fuzz.run: inside the run's results dir
+        if fixed:
+            _tmp = Path(fixed)
+            _tmp.mkdir(parents=True, exist_ok=True)
+        else:
+            base = "/dev/shm" if os.path.isdir("/dev/shm") else None
+            _tmp = Path(tempfile.mkdtemp(prefix="qp-fuzz-", dir=base))
+            atexit.register(shutil.rmtree, _tmp, True)
     return _tmp / name
 
 
