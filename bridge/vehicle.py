@@ -62,7 +62,9 @@ another mode once the setpoint mode was confirmed is the vehicle's doing (a hear
 before the confirming one and overtaken on the link is not). It is never fought: ``goto_cell``
 raises :class:`~bridge.errors.ModeChanged` (``.mode`` = the new mode's name) before any setpoint
 when the last heartbeat shows another mode (armed), and within a step as soon as a heartbeat
-shows it; the PX4 stream and ArduPilot's stall hold send nothing meanwhile. The flight can check
+shows it; meanwhile the PX4 stream carries only a hold where the vehicle reports itself (PX4
+ignores it outside OFFBOARD but takes OFFBOARD back only with a live stream: the pilot's switch
+hands control back) and ArduPilot's stall hold is not sent. The flight can check
 ``in_setpoint_mode`` / ``mode_left_by_vehicle`` between steps (no traffic, as of the last
 message read). ``prepare()`` retakes the setpoint mode deliberately (operator hands back,
 resume) and clears the watch.
@@ -716,6 +718,7 @@ class Vehicle(VehicleTelemetry):
             "link_lost_in_step": self.link_lost_in_step,
             "mode_changes_by_vehicle": self.mode_changes_by_vehicle,
             "stream_paused_by_mode": self.keepalive.paused_by_mode,
+            "stream_standby_setpoints": self.keepalive.standby_setpoints,
             "reordered_senses": self.proximity.reordered,
         }
 
@@ -768,6 +771,7 @@ class Vehicle(VehicleTelemetry):
 
     def pump(self, timeout: float = 0.0) -> int:
         """Process what has arrived (waiting up to ``timeout`` s for something)."""
+        self.keepalive.kick()  # a planner that listens is alive (e.g. waiting out a takeover)
         return len(self.link.recv_batch(timeout))
 
     def wait_until(self, pred: Any, timeout_s: float, what: str) -> None:
@@ -893,6 +897,7 @@ class Vehicle(VehicleTelemetry):
         self.rtt_s = rtt if self.rtt_s is None else max(self.rtt_s, rtt)
 
     def wait_quietly(self, seconds: float) -> None:
+        self.keepalive.kick()
         end = time.monotonic() + seconds
         while (now := time.monotonic()) < end:
             self.link.recv_batch(end - now)

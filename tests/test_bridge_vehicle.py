@@ -65,6 +65,7 @@ class FakeAutopilot(threading.Thread):
         self.pos = [start[1] * CELL, start[0] * CELL, 0.0]
         self.stop_evt = threading.Event()
         self.setpoints = 0
+        self.setpoint_cells = []  # the cell each setpoint asked for, in arrival order
         self.commands = []
         self.detect_on_arrival = True
         self.repeat_on_setpoint = False  # the detector's repeat crosses each new setpoint
@@ -190,6 +191,7 @@ class FakeAutopilot(threading.Thread):
             self.heartbeat()
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             self.setpoints += 1
+            self.setpoint_cells.append(GEO.ned_to_cell(m.x + self.origin[0], m.y + self.origin[1]))
             following = (
                 (self.mode == 4) if self.flavour == "ardupilot" else (self.mode == PX4_OFFBOARD)
             )
@@ -723,6 +725,17 @@ def _pilot_mode(flavour):
     return (4 << 16) | (3 << 24) if flavour == "px4" else 5  # PX4 HOLD, ArduPilot LOITER
 
 
+def _only_holds_since(ap: FakeAutopilot, n: int) -> None:
+    """Since setpoint ``n``: ArduPilot got none; PX4 a live stream (it takes OFFBOARD back
+    only with one) that asks for nothing but the cell the vehicle is in."""
+    later = ap.setpoint_cells[n:]
+    if ap.flavour == "ardupilot":
+        assert later == []
+    else:
+        assert len(later) >= 3
+        assert set(later) == {GEO.ned_to_cell(ap.pos[0], ap.pos[1])}
+
+
 def test_mode_change_by_the_pilot_is_never_fought(flight):
     v, ap, _ = flight
     v.prepare(20.0)
@@ -738,7 +751,7 @@ def test_mode_change_by_the_pilot_is_never_fought(flight):
         v.goto_cell(2, 0)
     assert ei.value.mode == want
     time.sleep(0.3)  # neither the PX4 stream nor a stall hold re-commands the vehicle
-    assert ap.setpoints == n
+    _only_holds_since(ap, n)
     assert v.counters["mode_changes_by_vehicle"] == 1
     # the operator hands control back: prepare() retakes the setpoint mode deliberately
     v.prepare(20.0)
@@ -761,7 +774,7 @@ def test_mode_change_during_a_step_ends_it(flight):
     assert v.retries == 0
     n = ap.setpoints
     time.sleep(0.3)
-    assert ap.setpoints == n
+    _only_holds_since(ap, n)
 
 
 def test_modes_the_bridge_sets_are_no_mode_change(flight):

@@ -109,18 +109,21 @@ def _consistent(steps: list[dict]) -> None:
         assert b["cell"] == a["outcome"]["cell"], (a["step"], b["step"])
 
 
+@pytest.mark.parametrize(
+    "flavour,away,handback", [("ardupilot", "LOITER", "GUIDED"), ("px4", "HOLD", "OFFBOARD")]
+)
 def test_handed_back_after_a_second_the_flight_completes(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, flavour: str, away: str, handback: str
 ) -> None:
-    """ArduPilot: another GCS switches to LOITER mid-flight and back to GUIDED ~1.5 s later.
-    (Not PX4: the bridge pauses its setpoint stream while the vehicle is out of OFFBOARD, and
-    PX4 refuses OFFBOARD without one, so there the hand-back is ``planner fly --resume``.)"""
-    mission = parse_mission(MISSION.format(flavour="ardupilot", wait=30), source="t.yaml")
+    """Another GCS switches to LOITER/HOLD mid-flight and back to GUIDED/OFFBOARD ~1.5 s later.
+    (PX4 takes OFFBOARD only with a live stream: the bridge streams a hold where the vehicle
+    is meanwhile, which PX4 ignores until the switch.)"""
+    mission = parse_mission(MISSION.format(flavour=flavour, wait=30), source="t.yaml")
     gcs: list[OtherGcs] = []
 
-    def start_mock(m: Any, flavour: Any = None, mode: Any = None, in_process: bool = False):
-        mock = _mock(m, "ardupilot")
-        gcs.append(OtherGcs(mock, "ardupilot", after=150, plan=[("LOITER", 0.0), ("GUIDED", 1.5)]))
+    def start_mock(m: Any, mode: Any = None, in_process: bool = False, **_kw: Any):
+        mock = _mock(m, flavour)
+        gcs.append(OtherGcs(mock, flavour, after=150, plan=[(away, 0.0), (handback, 1.5)]))
         return mock, mock.url
 
     monkeypatch.setattr(fc, "start_mock", start_mock)
@@ -129,14 +132,14 @@ def test_handed_back_after_a_second_the_flight_completes(
         res = fly(mission, FlyOptions(log_dir=str(tmp_path / "a"), no_kb=True, stream=out))
     finally:
         gcs[0].close()
-    assert [m for m, _ in gcs[0].sent] == ["LOITER", "GUIDED"]
+    assert [m for m, _ in gcs[0].sent] == [away, handback]
     recs = list(read_decision_log(tmp_path / "a" / "decisions.jsonl"))
     steps = _steps(recs)
     _consistent(steps)
     assert res.ok and res.summary["end_reason"] in ("all_found", "budget")
     changed = [r for r in recs if r["type"] == "mode_changed"]
     back = [r for r in recs if r["type"] == "mode_back"]
-    assert len(changed) == 1 and changed[0]["mode"] == "LOITER" and len(back) == 1
+    assert len(changed) == 1 and changed[0]["mode"] == away and len(back) == 1
     assert back[0]["paused_s"] > 1.0
     # the step after the pause starts (or, settled, ends) in the cell the vehicle was handed
     # back in
@@ -147,7 +150,8 @@ def test_handed_back_after_a_second_the_flight_completes(
     tk = res.summary["takeover"]
     assert tk["takeovers"] == 1 and tk["handed_back"] == 1 and tk["paused_s"] > 1.0
     text = out.getvalue()
-    assert "vehicle left GUIDED (now LOITER): planner paused, waiting up to 30 s" in text
+    mode = "GUIDED" if flavour == "ardupilot" else "OFFBOARD"
+    assert f"vehicle left {mode} (now {away}): planner paused, waiting up to 30 s" in text
     assert "takeovers        1" in text
     v = verify(load_flight(tmp_path / "a"))
     assert v.identical, v.message()

@@ -97,6 +97,11 @@ class Flavour:
 
     hold_mode: ClassVar[str] = ""
 
+    def standby_setpoint(self) -> Any:
+        """What the stream sends while the vehicle is out of the setpoint mode (None: nothing;
+        only a streaming flavour needs one)."""
+        return None
+
     def on_planner_stall(self) -> None:
         """Called once (from the keep-alive thread) when the planner has been silent for
         ``watchdog_s``. PX4: nothing; the paused stream lets its offboard-loss failsafe act."""
@@ -128,19 +133,28 @@ class KeepAlive(threading.Thread):
         self.host = host
         self.period = 1.0 / rate_hz
         self.watchdog_s = watchdog_s
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # the stall callback may set a target from inside
         self._target: Any = None  # a ready-made setpoint message
         self._stop_evt = threading.Event()
         self.last_kick = time.monotonic()
         self.sent_setpoints = 0
         self.paused_by_watchdog = 0  # periods skipped because the planner was silent
         self.paused_by_mode = 0  # periods skipped: the vehicle left the setpoint mode itself
+        self.standby_setpoints = 0  # holds where it is, sent while it is out of that mode
         self.stalls = 0  # times the planner went silent for watchdog_s
         self._stalled = False
 
     def set_target(self, msg: Any) -> None:
         with self._lock:
             self._target = msg
+
+    def send_target(self, msg: Any) -> None:
+        """Make ``msg`` the target and send it now. Under the stream's lock, like the stream's
+        own sends: a repeat of the old target can never leave after the new one (a vehicle that
+        gets old, new, old in a row flies back)."""
+        with self._lock:
+            self._target = msg
+            self.host.send(msg)
 
     def clear_target(self) -> None:
         with self._lock:
@@ -158,25 +172,32 @@ class KeepAlive(threading.Thread):
                     self.host.link.send_gcs_heartbeat()
                     next_hb = now + 1.0
                 with self._lock:
-                    target = self._target
-                if target is None:
-                    self._check_stall(now)
-                    continue
-                if getattr(self.host, "_mode_left", False):
-                    # a pilot or the vehicle's failsafe took over: never re-command it (only
-                    # prepare() takes control back)
-                    self.paused_by_mode += 1
-                    continue
-                if self.watchdog_s is not None and now - self.last_kick > self.watchdog_s:
-                    self.paused_by_watchdog += 1
-                    if not self._stalled:
-                        self._stalled = True
-                        self.stalls += 1
-                        self.host.flavour.on_planner_stall()
-                    continue
-                self._stalled = False
-                self.host.send(target)
-                self.sent_setpoints += 1
+                    if self._target is None:
+                        self._check_stall(now)
+                        continue
+                    silent = self.watchdog_s is not None and now - self.last_kick > self.watchdog_s
+                    if getattr(self.host, "_mode_left", False):
+                        # a pilot or the vehicle's failsafe took over: never re-command it.
+                        # A hold where it is now keeps the stream alive (PX4 ignores it outside
+                        # OFFBOARD, and refuses OFFBOARD without a stream), so the pilot can
+                        # hand control back with the mode switch
+                        standby = None if silent else self.host.flavour.standby_setpoint()
+                        if standby is None:
+                            self.paused_by_mode += 1
+                        else:
+                            self.host.send(standby)
+                            self.standby_setpoints += 1
+                        continue
+                    if silent:
+                        self.paused_by_watchdog += 1
+                        if not self._stalled:
+                            self._stalled = True
+                            self.stalls += 1
+                            self.host.flavour.on_planner_stall()
+                        continue
+                    self._stalled = False
+                    self.host.send(self._target)
+                    self.sent_setpoints += 1
             except Exception:  # a closing socket must not kill the process with a traceback
                 if self.host.link.closed:
                     return

@@ -95,9 +95,16 @@ class PX4(Flavour):
         )
 
     def send_setpoint(self, north: float, east: float, down: float, yaw_rad: float) -> None:
-        msg = self.setpoint_message(north, east, down, yaw_rad)
-        self.stream.set_target(msg)  # the stream holds it until the next one
-        self.host.send(msg)  # and now, not up to 50 ms later: latency matters on the mock
+        # the stream holds it until the next one; sent now too, not up to 50 ms later
+        self.stream.send_target(self.setpoint_message(north, east, down, yaw_rad))
+
+    def standby_setpoint(self) -> Any:
+        # a hold at the position the vehicle reports now, not the planner's last target: once
+        # the pilot switches back to OFFBOARD the vehicle stays where the pilot left it
+        p = self.host.position_ned
+        if p is None:
+            return None
+        return self.setpoint_message(p[0], p[1], p[2], self.host.geo.yaw_rad)
 
     def prepare(self, altitude_m: float, arm: bool) -> None:
         h = self.host

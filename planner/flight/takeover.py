@@ -12,8 +12,10 @@ itself (the link-loss action, the end action) are not takeovers: the bridge know
 - stops stepping; the step in flight is *not* counted (its outcome is settled later from where
   the vehicle really is, see below);
 - logs a ``mode_changed`` record (mode, step) and prints one console line saying so;
-- sends nothing (no setpoint, no mode command) and waits up to ``safety.takeover_wait_s`` for
-  the operator to put the vehicle back into the setpoint mode, reading telemetry only;
+- commands nothing (no target, no mode command; with PX4 the bridge's stream carries a hold
+  where the vehicle is, which PX4 ignores outside OFFBOARD) and waits up to
+  ``safety.takeover_wait_s`` for the operator to put the vehicle back into the setpoint mode,
+  reading telemetry only;
 - handed back: retakes the vehicle (``vehicle.prepare``: altitude, centred on the cell it is
   in), logs ``mode_back`` and settles the step in flight with the link-loss path's
   :func:`planner.flight.linkloss.resolve`, without flying the vehicle back (the operator put it
