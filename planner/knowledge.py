@@ -39,6 +39,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -53,6 +54,14 @@ KIND = "quake-planner knowledge base"
 SOURCES = ("pretrain", "flight")
 _KEYS = ("format_version", "kind", "width", "height", "offsets", "states", "actions",
          "next_states", "env_return", "provenance")  # fmt: skip
+
+
+_MAX_SIDE = 1 << 15  # a grid side beyond this is a damaged file, not a map
+
+
+def _one_line(text: str) -> str:
+    """``text`` on one line: whitespace runs (newlines included) become one space."""
+    return " ".join(text.split())
 
 
 def _now() -> str:
@@ -221,6 +230,13 @@ class KnowledgeBase:
             raise user_error(src, "file", f"cannot read it ({exc.strerror or exc})") from exc
         if magic != b"PK\x03\x04":  # every .npz is a zip archive
             raise user_error(src, "file", "corrupt or not a knowledge base (not an .npz archive)")
+
+        def corrupt(exc: BaseException) -> UserError:
+            t = type(exc)
+            name = t.__name__ if t.__module__ == "builtins" else f"{t.__module__}.{t.__name__}"
+            why = _one_line(f"{name}: {exc}" if str(exc) else name)
+            return user_error(src, "file", f"corrupt or not a knowledge base .npz ({why})")
+
         try:
             with np.load(src, allow_pickle=False) as z:
                 missing = [k for k in _KEYS if k not in z.files]
@@ -229,8 +245,16 @@ class KnowledgeBase:
                 data = {k: z[k] for k in z.files}
         except UserError:
             raise
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
-            raise user_error(src, "file", f"corrupt or not a knowledge base .npz ({exc})") from exc
+        except (
+            zipfile.BadZipFile,  # no / a damaged central directory
+            zlib.error,  # a damaged deflate stream
+            NotImplementedError,  # a zip version, compression method or flag zipfile lacks
+            RuntimeError,  # "File ... is encrypted"
+            OSError, ValueError, EOFError, KeyError, MemoryError,  # damaged .npy headers, sizes
+        ) as exc:  # fmt: skip
+            raise corrupt(exc) from exc
+        except Exception as exc:  # anything else the zip / .npy layer raises on damaged bytes
+            raise corrupt(exc) from exc
         kb = cls._from_arrays(data, src)
         if width is not None and height is not None:
             kb.check_grid(width, height, src)
@@ -238,42 +262,94 @@ class KnowledgeBase:
 
     @classmethod
     def _from_arrays(cls, z: dict[str, np.ndarray], src: str) -> KnowledgeBase:
-        def bad(problem: str) -> UserError:
-            return user_error(src, "format", problem)
+        """Check every array's dtype, shape and range before using it: a damaged file is one
+        :class:`UserError` naming the file and the field, never a traceback."""
 
-        try:
-            kind = str(z["kind"][()])
-            version = int(z["format_version"][()])
-            width, height = int(z["width"][()]), int(z["height"][()])
-            prov = json.loads(str(z["provenance"][()]))
-            meta = json.loads(str(z["meta"][()])) if "meta" in z else {}
-        except (ValueError, TypeError, IndexError) as exc:
-            raise bad(f"unreadable header ({exc})") from exc
+        def bad(problem: str) -> UserError:
+            return user_error(src, "knowledge base", _one_line(problem))
+
+        def got(a: np.ndarray) -> str:
+            return f"got shape {a.shape} dtype {a.dtype.str}"
+
+        def integer(key: str) -> int:
+            a = z[key]
+            if a.ndim != 0 or a.dtype.kind not in "iu":
+                raise bad(f"field {key!r} must be an integer (a 0-d integer array), {got(a)}")
+            return int(a[()])
+
+        def text(key: str) -> str:
+            a = z[key]
+            if a.ndim != 0 or a.dtype.kind != "U":
+                raise bad(f"field {key!r} must be text (a 0-d str array), {got(a)}")
+            try:  # not str(a[()]): code points past U+10FFFF make CPython raise SystemError
+                return a.tobytes().decode("utf-32-le").rstrip("\0")
+            except UnicodeDecodeError as exc:
+                raise bad(f"field {key!r} is not valid text ({exc.reason})") from None
+
+        def parsed(key: str) -> Any:
+            try:
+                return json.loads(text(key))
+            except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
+                raise bad(f"field {key!r} is not valid JSON ({exc})") from None
+
+        def vector(key: str, kinds: str, what: str) -> np.ndarray:
+            a = z[key]
+            if a.ndim != 1 or a.dtype.kind not in kinds:
+                raise bad(f"field {key!r} must be a 1-d {what} array, {got(a)}")
+            return a
+
+        kind = text("kind")
         if kind != KIND:
             raise bad(f"not a knowledge base (kind {kind!r})")
+        version = integer("format_version")
         if version != FORMAT_VERSION:
             raise bad(
                 f"format_version {version} is not supported (this build reads {FORMAT_VERSION})"
             )
-        if width < 1 or height < 1:
+        width, height = integer("width"), integer("height")
+        if not (1 <= width <= _MAX_SIDE and 1 <= height <= _MAX_SIDE):
             raise bad(f"grid size {width}x{height} is invalid")
-        offsets = z["offsets"].astype(np.int64)
-        states, actions, nexts = z["states"], z["actions"], z["next_states"]
-        rets = z["env_return"]
+        prov = parsed("provenance")
+        meta = parsed("meta") if "meta" in z else {}
+        offsets = vector("offsets", "iu", "integer").astype(np.int64)
+        states = vector("states", "iu", "integer")
+        actions = vector("actions", "iu", "integer")
+        nexts = vector("next_states", "iu", "integer")
+        rets = vector("env_return", "fiu", "number")
         n = offsets.shape[0] - 1
         n_sa = width * height
-        if (
-            n < 0 or offsets[0] != 0 or np.any(np.diff(offsets) < 0)
-            or offsets[-1] != states.shape[0]
-            or not (states.shape == actions.shape == nexts.shape)
-            or rets.shape != (n,) or not isinstance(prov, list) or len(prov) != n
-        ):  # fmt: skip
-            raise bad("arrays are inconsistent (offsets, lengths or provenance count)")
-        if states.size and (
-            min(states.min(), nexts.min()) < 0 or max(states.max(), nexts.max()) >= n_sa
-            or actions.min() < 0 or actions.max() > 3
-        ):  # fmt: skip
-            raise bad(f"a state or action is out of range for the {width}x{height} grid")
+        if n < 0:
+            raise bad("field 'offsets' is empty (it needs at least the leading 0)")
+        if offsets[0] != 0 or np.any(np.diff(offsets) < 0) or offsets[-1] != states.shape[0]:
+            raise bad(
+                "arrays are inconsistent: field 'offsets' must rise from 0 to the number of "
+                f"transitions ({states.shape[0]})"
+            )
+        if not (states.shape == actions.shape == nexts.shape):
+            raise bad(
+                "arrays are inconsistent: fields 'states', 'actions' and 'next_states' differ "
+                f"in length ({states.shape[0]}, {actions.shape[0]}, {nexts.shape[0]})"
+            )
+        if rets.shape != (n,):
+            raise bad(
+                f"arrays are inconsistent: field 'env_return' has {rets.shape[0]} values "
+                f"for {n} trajectories"
+            )
+        if not isinstance(prov, list) or len(prov) != n:
+            has = f"{len(prov)} entries" if isinstance(prov, list) else type(prov).__name__
+            raise bad(
+                f"arrays are inconsistent: field 'provenance' must be a list of {n} entries "
+                f"(one per trajectory), got {has}"
+            )
+        if states.size:
+            for key, a, hi in (("states", states, n_sa - 1), ("next_states", nexts, n_sa - 1),
+                               ("actions", actions, 3)):  # fmt: skip
+                lo_v, hi_v = int(a.min()), int(a.max())
+                if lo_v < 0 or hi_v > hi:
+                    grid = f"the {width}x{height} grid" if hi != 3 else "0..3"
+                    bad_v = lo_v if lo_v < 0 else hi_v
+                    raise bad(f"field {key!r}: a state or action is out of range for {grid}, "
+                              f"got {bad_v}")  # fmt: skip
         trajs = []
         for i in range(n):
             a, b = int(offsets[i]), int(offsets[i + 1])
@@ -287,11 +363,14 @@ class KnowledgeBase:
                     protocol=str(p.get("protocol", "")), episode=int(p.get("episode", -1)),
                     created=str(p.get("created", "")),
                 ))  # fmt: skip
-            except (ValueError, TypeError) as exc:
-                raise bad(f"trajectory {i}: {exc}") from exc
+            except (ValueError, TypeError, OverflowError) as exc:
+                raise bad(f"trajectory {i}: provenance {exc}") from exc
             if trajs[-1].source not in SOURCES:
                 raise bad(f"trajectory {i}: unknown source {trajs[-1].source!r}")
-        return cls(width, height, trajs, meta=meta if isinstance(meta, dict) else {})
+        try:
+            return cls(width, height, trajs, meta=meta if isinstance(meta, dict) else {})
+        except ValueError as exc:  # add()'s checks; the ones above should have caught it
+            raise bad(str(exc)) from exc
 
     @classmethod
     def load_or_new(cls, path: str | os.PathLike[str], width: int, height: int) -> KnowledgeBase:

@@ -125,8 +125,6 @@ def connect(
     """Connect the bridge to ``url`` with the mission's geo frame, safety limits and known map.
     The mock is armed automatically; a real vehicle only with ``opts.arm``. ``tlog_append``: a
     resumed flight continues the ``.tlog`` at the path ``tlog``."""
-    import inspect
-
     from bridge.vehicle import connect_vehicle
 
     if instant_mock is None:
@@ -147,15 +145,9 @@ def connect(
         from bridge.mavsdk_backend import connect_mavsdk_vehicle
 
         connect_fn = connect_mavsdk_vehicle  # a signing key in extra is kept: it signs too
-    adopt = False
     if tlog_append and isinstance(tlog, str | Path):
-        if "tlog_append" in inspect.signature(connect_fn).parameters:
-            extra["tlog_append"] = True
-        else:  # a backend without tlog_append: hand it an open writer and the closing of it
-            from bridge.tlog import TlogWriter
-
-            tlog, adopt = TlogWriter(tlog, append=True), True
-    v = connect_fn(
+        extra["tlog_append"] = True  # both backends continue the file and own it
+    return connect_fn(
         url,
         geo=mission.geo_frame(),
         safety=safety_limits(mission),
@@ -168,6 +160,3 @@ def connect(
         sysid=mission.flight.system_id,
         **extra,
     )
-    if adopt:
-        v._owns_tlog = True  # noqa: SLF001 - that backend's way to own a writer it was given
-    return v

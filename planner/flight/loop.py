@@ -778,18 +778,7 @@ def _restore_vehicle(vehicle: Any, state: FlightState) -> None:
     dets = [
         ((int(f["cell"][0]), int(f["cell"][1])), int(p)) for f in state.finds for p in f["patients"]
     ]
-    restore = getattr(vehicle, "restore", None)
-    if restore is not None:
-        restore(sensed_blocked=cells, detections=dets)
-        return
-    # a backend without Vehicle.restore (the mavsdk one, for now): its documented state
-    sb = getattr(vehicle, "sensed_blocked", None)
-    if isinstance(sb, set):
-        sb.update(cells)
-    rec = getattr(vehicle, "_record_detection", None)
-    if rec is not None:
-        for cell, p in dets:
-            rec(cell, p)
+    vehicle.restore(sensed_blocked=cells, detections=dets)
 
 
 def _trim_torn_tail(path: Path) -> int:
