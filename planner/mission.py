@@ -317,19 +317,49 @@ class _UniqueKeyLoader(yaml.SafeLoader):
     """SafeLoader that rejects duplicate keys (PyYAML silently keeps the last one: a typo trap)."""
 
 
+@dataclass(frozen=True)
+class _OddKey:
+    """Stands in for a key YAML allows and a dict cannot hold (``? {a: 1}``: a mapping or a
+    list as a key), so the parser can name where it is (``keys must be text``)."""
+
+    kind: str  # "a mapping", "a list", ...
+    line: int
+    column: int
+
+    def __repr__(self) -> str:
+        return f"<{self.kind} at line {self.line}>"
+
+
+def _key(loader: _UniqueKeyLoader, key_node: yaml.Node, deep: bool) -> Any:
+    key = loader.construct_object(key_node, deep=deep)
+    try:
+        hash(key)
+    except TypeError:
+        kind = {dict: "a mapping", list: "a list"}.get(type(key), f"a {type(key).__name__}")
+        mark = key_node.start_mark
+        return _OddKey(kind, mark.line + 1, mark.column + 1)
+    return key
+
+
 def _construct_mapping(
     loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False
 ) -> dict:
+    if not isinstance(node, yaml.MappingNode):  # what SafeLoader.construct_mapping says
+        return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
     seen: dict[Any, Any] = {}
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=deep)
+    for key_node, _ in node.value:  # before merges (<<): the keys written in this mapping
+        key = _key(loader, key_node, deep)
         if key in seen:
             mark = key_node.start_mark
             raise yaml.constructor.ConstructorError(
                 None, None, f"duplicate key {key!r} (line {mark.line + 1})", mark
             )
         seen[key] = True
-    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+    loader.flatten_mapping(node)
+    mapping: dict[Any, Any] = {}
+    for key_node, value_node in node.value:
+        mapping[_key(loader, key_node, deep)] = loader.construct_object(value_node, deep=deep)
+    return mapping
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
@@ -368,12 +398,45 @@ def parse_mission(
         raise user_error(source, "yaml", f"invalid YAML: {' '.join(str(exc).split())}") from None
     if doc is None:
         raise user_error(source, "file", "is empty, expected a mission (see docs/MISSIONS.md)")
+    _check_keys(doc, source)
     base = Path(base_dir) if base_dir is not None else Path.cwd()
     return _Parser(source, base).mission(doc, text)
 
 
+def _field(path: str, key: Any) -> str:
+    """``path.key``, with a key holding a newline or other control characters (or empty, or
+    with spaces around it) shown as its repr, so a message naming it stays one line."""
+    k = str(key)
+    k = k if k.isprintable() and k.strip() == k != "" else repr(k)
+    return f"{path}.{k}" if path else k
+
+
+def _check_keys(doc: Any, source: str) -> None:
+    """Every key of every mapping is text: ``? {a: 1}``, ``1:`` or ``yes:`` (a boolean in YAML
+    1.1) as a key is one line naming where, not a traceback or a puzzling "unknown key"."""
+    todo: list[tuple[Any, str]] = [(doc, "")]
+    while todo:
+        v, path = todo.pop()
+        if isinstance(v, dict):
+            for k, x in v.items():
+                if not isinstance(k, str):
+                    got = (
+                        f"{k.kind} (line {k.line})"
+                        if isinstance(k, _OddKey)
+                        else f"{_show(k)} (quote it)"
+                    )
+                    raise user_error(source, path or "mission", f"keys must be text, got {got}")
+                todo.append((x, _field(path, k)))
+        elif isinstance(v, list):
+            todo.extend((x, f"{path}[{i}]") for i, x in enumerate(v))
+
+
 # ----------------------------------------------------------------------------------------------
 # Validation
+
+
+def _one_line(text: str) -> str:
+    return text if text.isprintable() else repr(text)[1:-1]
 
 
 def _show(v: Any) -> str:
@@ -397,7 +460,7 @@ class _Section:
         self.used: set[str] = set()
 
     def f(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
+        return _field(self.path, key)
 
     def has(self, key: str) -> bool:
         return key in self.d and self.d[key] is not None
@@ -478,7 +541,7 @@ class _Section:
             known = sorted(self.used)
             hint = difflib.get_close_matches(str(k), known, n=1)
             extra = f" (did you mean {hint[0]!r}?)" if hint else f" (known: {', '.join(known)})"
-            raise self.p.err(self.f(str(k)), f"unknown key {str(k)!r}{extra}")
+            raise self.p.err(self.f(k), f"unknown key {str(k)!r}{extra}")
 
 
 class _Parser:
@@ -489,7 +552,8 @@ class _Parser:
         self.h = 0
 
     def err(self, field_path: str, problem: str) -> UserError:
-        return user_error(self.source, field_path, problem)
+        # a last guard: every message is one line (values are shown with repr already)
+        return user_error(self.source, _one_line(field_path), _one_line(problem))
 
     # -- scalar checks -------------------------------------------------------------------------
 
@@ -936,7 +1000,7 @@ class _Parser:
             if f is None or x is None:
                 continue  # unknown keys: from_dict names them
             kind = str(f.type).replace(" ", "")
-            where = f"{path}.{k}"
+            where = _field(path, k)
             if kind.startswith(("float", "int")):
                 self.check_number(where, x, None, None)
             elif kind == "bool" and not isinstance(x, bool):

@@ -176,15 +176,17 @@ def test_link_drop_from_the_mission_faults_section(tmp_path: Path) -> None:
     (a 2.5 s drop, both ways, while the flight is under way)."""
     text = (
         MISSION.format(flavour="px4", action="hold").replace(
-            "search: {step_budget: 700}", "search: {step_budget: 5000, expected_patients: 9}"
+            "search: {step_budget: 700}", "search: {step_budget: 3000, expected_patients: 9}"
         )
-        + "sitl: {faults: {drops: [[2.5, 2.5]]}}\n"
+        # 0.5 ms each way: at most ~1,000 steps a second, so the drop at 2.5 s always falls
+        # inside the 3,000 steps (a warm, fast machine flew them all before it otherwise)
+        + "sitl: {faults: {latency_ms: 0.5, drops: [[2.5, 2.5]]}}\n"
     )
     mission = parse_mission(text, source="ll.yaml")
     res = fly(mission, FlyOptions(log_dir=str(tmp_path / "f"), quiet=True, no_kb=True))
     recs = list(read_decision_log(tmp_path / "f" / "decisions.jsonl"))
     steps = [r for r in recs if r["type"] == "step"]
-    assert [r["step"] for r in steps] == list(range(1, 5001))
+    assert [r["step"] for r in steps] == list(range(1, 3001))
     link = res.summary["link"]
     assert link["losses"] >= 1 and len(link["failsafe_actions"]) == link["losses"]
     assert link["time_without_link_s"] > 1.5  # the 2.5 s drop, give or take a heartbeat

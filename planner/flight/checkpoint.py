@@ -2,16 +2,20 @@
 
 A checkpoint is one file, ``checkpoint.qpck`` in the flight's log directory:
 
-- line 1: ``QPCK`` and the format version (``QPCK 1``);
+- line 1: ``QPCK`` and the format version (``QPCK 2``);
 - line 2: a JSON header: ``format``, ``version``, ``step`` (the flight's step count when it was
-  written), ``written`` (Unix time), ``body_bytes``, ``json_bytes``, ``sha256`` of the body and
-  ``arrays`` (dtype, shape, byte offset in the body of each array);
+  written), ``written`` (Unix time), ``body_bytes``, ``json_bytes``, ``sha256`` of the body,
+  ``arrays`` (dtype, shape, byte offset in the body of each array) and ``header_sha256``: the
+  sha256 of the header's other fields (all but ``body_bytes``, ``sha256`` and itself, which the
+  body is checked against), as sorted compact JSON;
 - the body: the snapshot tree as compact JSON, with every numpy array (and every long list of
   integers, such as the current segment's states) replaced by ``{"__nd__": i}`` /
   ``{"__li__": i}``, followed by the raw little-endian bytes of those arrays.
 
 No pickle: a damaged or hostile file can only fail the checks, never run code. Any mismatch
-(magic, version, lengths, checksum, JSON, dtypes) is one :class:`UserError` naming the file.
+(magic, version, lengths, checksums, JSON, dtypes, shapes, offsets) is one :class:`UserError`
+naming the file. Version 1 (the same without ``header_sha256``: a damaged header was caught only
+by the checks of its values) is still read.
 
 Writes go to ``checkpoint.qpck.tmp`` and are moved over the old file with ``os.replace``, so a
 ``kill -9`` at any moment leaves either the previous or the new checkpoint, whole. There is no
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -40,7 +45,9 @@ from planner.errors import user_error
 
 CHECKPOINT = "checkpoint.qpck"
 FORMAT = "quake-planner checkpoint"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)  # version 1: no header_sha256
+_MAX_NDIM = 32  # numpy's limit is 64; a snapshot's arrays have 1 or 2 dimensions
 MAGIC = b"QPCK"
 _LIST_MIN = 32  # integer lists at least this long go in binary (segments grow with the flight)
 _DTYPES = {"<f8", "<f4", "<i8", "<i4", "<u8", "<u4", "|u1", "|i1", "|b1", "<u2", "<i2"}
@@ -74,6 +81,14 @@ def _decode(tree: Any, arrays: list[np.ndarray]) -> Any:
     return tree
 
 
+def _header_digest(header: dict[str, Any]) -> str:
+    """sha256 of the header without the fields the body is checked against (so re-sealing a
+    body, as the fuzzer does, keeps it valid) and without itself."""
+    rest = {k: v for k, v in header.items() if k not in ("body_bytes", "sha256", "header_sha256")}
+    canon = json.dumps(rest, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(canon.encode()).hexdigest()
+
+
 def dumps(snapshot: dict[str, Any], step: int) -> bytes:
     """The checkpoint file's bytes for a snapshot tree."""
     arrays: list[np.ndarray] = []
@@ -99,6 +114,7 @@ def dumps(snapshot: dict[str, Any], step: int) -> bytes:
         "sha256": hashlib.sha256(body).hexdigest(),
         "arrays": meta,
     }
+    header["header_sha256"] = _header_digest(header)
     return (
         MAGIC
         + f" {VERSION}\n".encode()
@@ -122,41 +138,87 @@ def loads(data: bytes, source: str = "<checkpoint>") -> tuple[dict[str, Any], di
         ver = int(first[len(MAGIC) :].strip())
     except ValueError:
         raise bad("not a quake-planner checkpoint (bad version line)") from None
-    if ver != VERSION:
-        raise bad(f"format version {ver}, this planner reads version {VERSION}")
+    if ver not in READS:
+        raise bad(f"format version {ver}, this planner reads versions {READS[0]} to {READS[-1]}")
     line, sep, body = rest.partition(b"\n")
     if not sep:
         raise bad("truncated (no header)")
     try:
         header = json.loads(line)
-        if not isinstance(header, dict) or header.get("format") != FORMAT:
-            raise ValueError("format")
-        n, nj, digest = int(header["body_bytes"]), int(header["json_bytes"]), header["sha256"]
-        metas = list(header["arrays"])
-    except (ValueError, KeyError, TypeError):
-        raise bad("damaged header") from None
+    except (ValueError, RecursionError):
+        raise bad("damaged header (not JSON)") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise bad("damaged header (not a quake-planner checkpoint header)")
+    if ver >= 2 or "header_sha256" in header:
+        try:
+            want = _header_digest(header)
+        except (ValueError, RecursionError):  # a value json.dumps refuses (or too deep)
+            want = None
+        if want is None or header.get("header_sha256") != want:
+            raise bad("damaged header (header checksum mismatch)")
+    if header.get("version") != ver:
+        raise bad(f"damaged header (version {_show(header.get('version'))}, line 1 says {ver})")
+    n, nj = _count(bad, header, "body_bytes"), _count(bad, header, "json_bytes")
+    digest, metas = header.get("sha256"), header.get("arrays")
+    if not isinstance(digest, str):
+        raise bad(f"damaged header (sha256 {_show(digest)})")
+    if not isinstance(metas, list):
+        raise bad(f"damaged header (arrays {_show(metas)})")
     if len(body) != n:
         raise bad(f"truncated: {len(body)} of {n} body bytes")
     if hashlib.sha256(body).hexdigest() != digest:
         raise bad("checksum mismatch (the file is corrupted)")
+    if nj > n:
+        raise bad(f"damaged header (json_bytes {nj} > body_bytes {n})")
+    # every array's dtype, shape and place, checked before anything is allocated: they follow
+    # the JSON back to back, and the last one ends where the body does
+    specs = []
+    end = nj
+    for i, m in enumerate(metas):
+        if not isinstance(m, dict):
+            raise bad(f"damaged header (arrays[{i}] {_show(m)})")
+        dt, shape, off = m.get("dtype"), m.get("shape"), m.get("offset")
+        if not isinstance(dt, str) or dt not in _DTYPES:
+            raise bad(f"damaged header (arrays[{i}].dtype {_show(dt)})")
+        if (
+            not isinstance(shape, list) or len(shape) > _MAX_NDIM
+            or not all(type(x) is int and 0 <= x <= n for x in shape)
+        ):  # fmt: skip
+            raise bad(f"damaged header (arrays[{i}].shape {_show(shape)})")
+        if type(off) is not int or off != end:
+            raise bad(f"damaged header (arrays[{i}].offset {_show(off)}, expected {end})")
+        count = math.prod(shape)  # Python ints: no overflow
+        size = count * np.dtype(dt).itemsize
+        if size > n - off:
+            raise bad(f"damaged header (arrays[{i}]: {size} bytes past the body's end)")
+        specs.append((np.dtype(dt), tuple(shape), count, off))
+        end = off + size
+    if end != n:
+        raise bad(f"damaged header (the arrays end at byte {end} of a {n}-byte body)")
     try:
         tree = json.loads(body[:nj])
         arrays = []
-        for m in metas:
-            dt = str(m["dtype"])
-            if dt not in _DTYPES:
-                raise ValueError(dt)
-            shape = tuple(int(x) for x in m["shape"])
-            count = int(np.prod(shape, dtype=np.int64))
-            off = int(m["offset"])
-            a = np.frombuffer(body, dtype=np.dtype(dt), count=count, offset=off).reshape(shape)
+        for dt, shape, count, off in specs:
+            a = np.frombuffer(body, dtype=dt, count=count, offset=off).reshape(shape)
             arrays.append(a.astype(a.dtype.newbyteorder("="), copy=True))
         snap = _decode(tree, arrays)
-    except (ValueError, KeyError, TypeError, IndexError):
+    except (ValueError, KeyError, TypeError, IndexError, OverflowError, RecursionError):
         raise bad("damaged body") from None
     if not isinstance(snap, dict):
         raise bad("damaged body")
     return header, snap
+
+
+def _show(v: Any) -> str:
+    s = repr(v)
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def _count(bad: Any, header: dict[str, Any], key: str) -> int:
+    v = header.get(key)
+    if type(v) is not int or v < 0:
+        raise bad(f"damaged header ({key} {_show(v)})")
+    return v
 
 
 def save(
