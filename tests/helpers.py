@@ -22,3 +22,32 @@ def mavlogdump(tlog: Path, types: str, timeout: float) -> subprocess.CompletedPr
         text=True,
         timeout=timeout,
     )
+
+
+# A small instant-mock flight with two patients, shared by the link-loss and takeover tests.
+_SMALL_FLIGHT = """\
+name: {name}
+area:
+  origin: {{lat: 36.2025, lon: 36.1606, alt_m: 90}}
+  cell_m: 10
+  width: 8
+  height: 6
+flight: {{altitude_m: 15}}
+truth:
+  picture: |
+    ......P.
+    .##.###.
+    ...P....
+    .#.###.#
+    S.......
+    SS...#..
+  flavour: {flavour}
+learner: {{name: sarsa_lambda, seed: 3, epsilon: 0.2}}
+search: {search}
+safety: {safety}
+"""
+
+
+def small_flight(name: str, flavour: str, search: str, safety: str) -> str:
+    """The mission text of that flight; ``search`` and ``safety`` are YAML flow mappings."""
+    return _SMALL_FLIGHT.format(name=name, flavour=flavour, search=search, safety=safety)

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers import small_flight
 
 from planner.flight import connect as fc
 from planner.flight.decision_log import read_decision_log
@@ -21,27 +22,14 @@ from planner.flight.replay import load_flight, verify
 from planner.mission import parse_mission
 from sim.sitl.server import Link
 
-MISSION = """\
-name: linkloss
-area:
-  origin: {{lat: 36.2025, lon: 36.1606, alt_m: 90}}
-  cell_m: 10
-  width: 8
-  height: 6
-flight: {{altitude_m: 15}}
-truth:
-  picture: |
-    ......P.
-    .##.###.
-    ...P....
-    .#.###.#
-    S.......
-    SS...#..
-  flavour: {flavour}
-learner: {{name: sarsa_lambda, seed: 3, epsilon: 0.2}}
-search: {{step_budget: 700}}
-safety: {{max_alt_m: 60, link_timeout_s: 1.5, link_loss_action: {action}}}
-"""
+
+def mission_text(flavour: str, action: str) -> str:
+    return small_flight(
+        "linkloss",
+        flavour,
+        "{step_budget: 700}",
+        f"{{max_alt_m: 60, link_timeout_s: 1.5, link_loss_action: {action}}}",
+    )
 
 
 class Cut:
@@ -82,7 +70,7 @@ def _fly(tmp: Path, name: str, monkeypatch: pytest.MonkeyPatch, cut: Cut | None,
     from sim.sitl import MockAutopilot
 
     flavour, action = kw.get("flavour", "px4"), kw.get("action", "hold")
-    mission = parse_mission(MISSION.format(flavour=flavour, action=action), source="ll.yaml")
+    mission = parse_mission(mission_text(flavour, action), source="ll.yaml")
 
     def start_mock(m: Any, flavour: Any = None, mode: Any = None, in_process: bool = False):
         mock = MockAutopilot(
@@ -175,7 +163,7 @@ def test_link_drop_from_the_mission_faults_section(tmp_path: Path) -> None:
     """The same promise with the mock's own fault link, set up by the mission's ``sitl.faults``
     (a 2.5 s drop, both ways, while the flight is under way)."""
     text = (
-        MISSION.format(flavour="px4", action="hold").replace(
+        mission_text("px4", "hold").replace(
             "search: {step_budget: 700}", "search: {step_budget: 3000, expected_patients: 9}"
         )
         # 0.5 ms each way: at most ~1,000 steps a second, so the drop at 2.5 s always falls
@@ -352,7 +340,7 @@ def test_mission_gcs_failsafe_reaches_the_mock_and_its_counters_the_summary(
 
     from planner.errors import UserError
 
-    text = MISSION.format(flavour="ardupilot", action="rtl")
+    text = mission_text("ardupilot", "rtl")
     m = parse_mission(text + "sitl: {gcs_failsafe: land, gcs_timeout_s: 3}\n", source="g.yaml")
     assert (m.sitl.gcs_failsafe, m.sitl.gcs_timeout_s) == ("land", 3.0)
     assert fc.mock_options(m) == {"gcs_failsafe": "land", "gcs_timeout_s": 3.0}

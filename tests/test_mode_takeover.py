@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers import small_flight
 
 from planner.flight import connect as fc
 from planner.flight.checkpoint import CHECKPOINT, load
@@ -23,27 +24,15 @@ from planner.flight.loop import FlyOptions, fly, resume
 from planner.flight.replay import load_flight, verify
 from planner.mission import parse_mission
 
-MISSION = """\
-name: takeover
-area:
-  origin: {{lat: 36.2025, lon: 36.1606, alt_m: 90}}
-  cell_m: 10
-  width: 8
-  height: 6
-flight: {{altitude_m: 15}}
-truth:
-  picture: |
-    ......P.
-    .##.###.
-    ...P....
-    .#.###.#
-    S.......
-    SS...#..
-  flavour: {flavour}
-learner: {{name: sarsa_lambda, seed: 3, epsilon: 0.2}}
-search: {{step_budget: 700, expected_patients: 2}}
-safety: {{max_alt_m: 60, link_timeout_s: 1.5, takeover_wait_s: {wait}}}
-"""
+
+def mission_text(flavour: str, wait: float) -> str:
+    return small_flight(
+        "takeover",
+        flavour,
+        "{step_budget: 700, expected_patients: 2}",
+        f"{{max_alt_m: 60, link_timeout_s: 1.5, takeover_wait_s: {wait}}}",
+    )
+
 
 # DO_SET_MODE parameters (custom mode enabled = 1): PX4 (main, sub); ArduPilot custom mode
 PX4_MODES = {"HOLD": (4, 3), "RTL": (4, 5), "OFFBOARD": (6, 0)}
@@ -118,7 +107,7 @@ def test_handed_back_after_a_second_the_flight_completes(
     """Another GCS switches to LOITER/HOLD mid-flight and back to GUIDED/OFFBOARD ~1.5 s later.
     (PX4 takes OFFBOARD only with a live stream: the bridge streams a hold where the vehicle
     is meanwhile, which PX4 ignores until the switch.)"""
-    mission = parse_mission(MISSION.format(flavour=flavour, wait=30), source="t.yaml")
+    mission = parse_mission(mission_text(flavour, 30), source="t.yaml")
     gcs: list[OtherGcs] = []
 
     def start_mock(m: Any, mode: Any = None, in_process: bool = False, **_kw: Any):
@@ -160,7 +149,7 @@ def test_handed_back_after_a_second_the_flight_completes(
 def test_not_handed_back_ends_cleanly_and_resumes(tmp_path: Path) -> None:
     """PX4: another GCS switches to HOLD and keeps it; takeover_wait_s 0.5 ends the
     flight (checkpoint, no end action, stopped: mode_changed); --resume goes on."""
-    mission = parse_mission(MISSION.format(flavour="px4", wait=0.5), source="t.yaml")
+    mission = parse_mission(mission_text("px4", 0.5), source="t.yaml")
     mock = _mock(mission, "px4")
     gcs = OtherGcs(mock, "px4", after=150, plan=[("HOLD", 0.0)])
     d = tmp_path / "b"
@@ -197,7 +186,7 @@ def test_rtl_by_the_pilot_lands_and_ends_the_flight_before_the_wait(
 ) -> None:
     """PX4 RTL from another GCS: the instant mock lands and disarms at home; the flight ends
     at once (not after the 60 s wait), stopped: mode_changed (RTL)."""
-    mission = parse_mission(MISSION.format(flavour="px4", wait=60), source="t.yaml")
+    mission = parse_mission(mission_text("px4", 60), source="t.yaml")
     gcs: list[OtherGcs] = []
 
     def start_mock(m: Any, flavour: Any = None, mode: Any = None, in_process: bool = False):
@@ -222,8 +211,8 @@ def test_rtl_by_the_pilot_lands_and_ends_the_flight_before_the_wait(
 def test_takeover_wait_in_the_mission_is_checked() -> None:
     from planner.errors import UserError
 
-    m = parse_mission(MISSION.format(flavour="px4", wait=0), source="t.yaml")
+    m = parse_mission(mission_text("px4", 0), source="t.yaml")
     assert m.safety.takeover_wait_s == 0.0
     with pytest.raises(UserError) as ei:
-        parse_mission(MISSION.format(flavour="px4", wait=-1), source="t.yaml")
+        parse_mission(mission_text("px4", -1), source="t.yaml")
     assert str(ei.value) == "t.yaml: safety.takeover_wait_s: must be in [0, 86400], got -1"
