@@ -549,14 +549,7 @@ def fuzz_checkpoint_resealed(data: bytes) -> None:
 # the named file, or (for "one line" failures) a substring of our assertion's message. Tests
 # xfail on known crashes only; `fuzz.run --skip-known` fuzzes past them to look for new ones.
 # Delete an entry once its bug is fixed.
-KNOWN_BUGS: dict[str, tuple[str, ...]] = {
-    "knowledge_file": ("planner/knowledge.py",),
-    "knowledge_arrays": ("planner/knowledge.py",),
-    "checkpoint": ("planner/flight/checkpoint.py:OverflowError",),
-    "checkpoint_resealed": ("planner/flight/checkpoint.py:OverflowError",),
-    "mission_file": ("assert:not one line:unknown key", "planner/mission.py:TypeError"),
-    "mission_values": ("assert:not one line:unknown key",),
-}
+KNOWN_BUGS: dict[str, tuple[str, ...]] = {}
 
 
 def _innermost_project_file(exc: BaseException) -> str | None:

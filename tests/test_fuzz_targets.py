@@ -14,7 +14,7 @@ import pytest
 
 from fuzz import run as fuzz_run
 from fuzz.make_corpus import seeds
-from fuzz.targets import TARGETS, is_known_bug, pack_chunks, reseal, split_chunks
+from fuzz.targets import KNOWN_BUGS, TARGETS, is_known_bug, pack_chunks, reseal, split_chunks
 
 SEEDS = seeds()
 # the mock ticks its whole state machine per datagram: fewer inputs keep this file fast
@@ -78,6 +78,17 @@ def test_reported_reproducers_are_fixed_or_still_known(path: Path) -> None:
     except Exception as exc:
         assert is_known_bug(target, exc), repr(exc)
         pytest.xfail(f"not fixed yet: {exc!r}")
+
+
+# the file targets whose reported crashes are fixed: no known bugs left, so a crash on their
+# seeds or mutants fails test_target_survives_seeds_and_mutations (must pass, never xfail)
+FIXED = ("knowledge_file", "knowledge_arrays", "checkpoint", "checkpoint_resealed",
+         "mission_file", "mission_values")  # fmt: skip
+
+
+@pytest.mark.parametrize("name", FIXED)
+def test_fixed_targets_have_no_known_bugs(name: str) -> None:
+    assert name in TARGETS and not KNOWN_BUGS.get(name), KNOWN_BUGS.get(name)
 
 
 def test_chunk_framing_round_trips() -> None:

@@ -263,6 +263,50 @@ def test_bad_yaml_one_line(
     assert str(f) in lines[0] and where in lines[0], lines[0]
 
 
+# fuzz/crashes reproducers (found by the fuzzer, fixed): odd keys are one line naming where
+ODD_KEYS = [
+    ("? {a: 1}\n: 2\n", "mission: keys must be text, got a mapping (line 1)"),
+    (  # fuzzed: `? ` in front of a section makes the section a key
+        "?           # what the built-in mock flies in\n  picture: |\n    #..#\n    ...*..#\n",
+        "mission: keys must be text, got a mapping (line 2)",
+    ),
+    ("area:\n  ? [1, 2]\n  : 3\n", "area: keys must be text, got a list (line 2)"),
+    (
+        "area:\n  origin: {lat: 1, lon: 2, 7: 3}\n",
+        "area.origin: keys must be text, got 7 (quote it)",
+    ),
+    ("yes: 1\n", "mission: keys must be text, got True (quote it)"),
+    (
+        'area:\n  origin: {lat: 36.2, lon: 36.1, "alt\\nm": 90}\n',
+        r"area.origin.'alt\nm': unknown key 'alt\nm' (did you mean 'alt_m'?)",
+    ),
+    (  # fuzzed: a plain multi-line flow key folds to a key with a newline
+        "area:\n  origin: {lat: 36.2040, lon: 35.1630, akt_m:s st legs.\n\nare 92.0}\n",
+        r"area.origin.'akt_m:s st legs.\nare 92.0': unknown key",
+    ),
+    ('area:\n  origin: {lat: 1, lon: 2, "al\\tt\\u0007": 3}\n', r"area.origin.'al\tt\x07'"),
+    (
+        "area: {origin: {lat: 1, lon: 2}, cell_m: 1, width: 2, height: 1}\n"
+        "truth: {picture: 'S.'}\nlearner: {\"al\\npha\": 0.1}\n",
+        r"learner.'al\npha'",
+    ),
+]
+
+
+@pytest.mark.parametrize("text, want", ODD_KEYS, ids=[f"odd-key-{i}" for i in range(len(ODD_KEYS))])
+def test_odd_keys_are_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, want: str
+) -> None:
+    f = _write(tmp_path, text)
+    rc, lines = _run_cli(f, capsys)
+    assert rc == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"planner: error: {f}: "), lines[0]
+    assert want in lines[0], lines[0]
+    with pytest.raises(UserError) as ei:  # the same through the API, no traceback
+        parse_mission(text, source="m.yaml")
+    assert "\n" not in str(ei.value) and str(ei.value).startswith("m.yaml: ")
+
+
 def test_missing_mission_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc, lines = _run_cli(tmp_path / "none.yaml", capsys)
     assert rc == 2 and len(lines) == 1 and "none.yaml" in lines[0] and "no such file" in lines[0]

@@ -279,3 +279,110 @@ def test_resume_refusals(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert "--seed" in capsys.readouterr().err
     assert main(["fly"]) == 2
     assert "--mission" in capsys.readouterr().err
+
+
+# -- damaged headers (fuzz/crashes, fixed): checked before anything is allocated; the header is
+# -- covered by its own checksum since format version 2, and version 1 files are still read
+
+
+def _split(data: bytes) -> tuple[dict, bytes]:
+    _first, _, rest = data.partition(b"\n")
+    line, _, body = rest.partition(b"\n")
+    return json.loads(line), body
+
+
+def _join(version: int, header: dict, body: bytes, reseal: bool = True) -> bytes:
+    import hashlib
+
+    if reseal:
+        header = dict(header, body_bytes=len(body), sha256=hashlib.sha256(body).hexdigest())
+    return f"QPCK {version}\n".encode() + json.dumps(header).encode() + b"\n" + body
+
+
+def _v1(data: bytes) -> bytes:
+    """What version 1 wrote: the same, without header_sha256."""
+    header, body = _split(data)
+    del header["header_sha256"]
+    header["version"] = 1
+    return _join(1, header, body)
+
+
+def _load_error(data: bytes, *fragments: str) -> str:
+    with pytest.raises(UserError) as ei:
+        ck.loads(data, "ck.qpck")
+    msg = str(ei.value)
+    assert msg.startswith("ck.qpck: checkpoint: ") and "\n" not in msg, msg
+    for frag in fragments:
+        assert frag in msg, msg
+    return msg
+
+
+def test_version_1_checkpoints_are_still_read() -> None:
+    new = ck.dumps(_snapshot_tree(), step=5)
+    hdr, snap = ck.loads(_v1(new))
+    assert hdr["version"] == 1 and hdr["step"] == 5
+    assert np.array_equal(snap["state"]["q"], _snapshot_tree()["state"]["q"])
+    assert ck.VERSION == 2 and ck.loads(new)[0]["version"] == 2
+
+
+@pytest.mark.parametrize(
+    "arrays_0, fragment",
+    [
+        # the fuzzer's reproducer: OverflowError from np.prod on a huge shape
+        ({"shape": [10**110, 4]}, "arrays[0].shape [1000"),
+        ({"shape": [-3, 4]}, "arrays[0].shape [-3, 4]"),
+        ({"shape": [True, 4]}, "arrays[0].shape"),
+        ({"shape": [3.0, 4]}, "arrays[0].shape"),
+        ({"shape": [1] * 40}, "arrays[0].shape"),
+        ({"shape": "34"}, "arrays[0].shape '34'"),
+        ({"shape": [4, 4]}, "arrays[1].offset"),  # the next array is not where it says
+        ({"shape": [2, 4]}, "arrays[1].offset"),
+        ({"offset": 3}, "arrays[0].offset 3"),
+        ({"offset": 10**30}, "arrays[0].offset"),
+        ({"dtype": "<U8"}, "arrays[0].dtype '<U8'"),
+        ({"dtype": None}, "arrays[0].dtype None"),
+    ],
+)
+def test_damaged_array_header_is_one_line(arrays_0: dict, fragment: str) -> None:
+    header, body = _split(_v1(ck.dumps(_snapshot_tree(), step=5)))
+    header["arrays"][0].update(arrays_0)
+    _load_error(_join(1, header, body), "damaged header", fragment)
+    # version 2: the header checksum sees it first (a resealed body does not hide it)
+    header2, body2 = _split(ck.dumps(_snapshot_tree(), step=5))
+    header2["arrays"][0].update(arrays_0)
+    _load_error(_join(2, header2, body2), "header checksum mismatch")
+
+
+@pytest.mark.parametrize(
+    "change, fragment",
+    [
+        ({"body_bytes": -1}, "body_bytes -1"),
+        ({"json_bytes": "12"}, "json_bytes '12'"),
+        ({"json_bytes": 10**6}, "json_bytes"),
+        ({"arrays": {"a": 1}}, "arrays {'a': 1}"),
+        ({"arrays": [1]}, "arrays[0] 1"),
+        ({"sha256": 5}, "sha256 5"),
+        ({"version": 2}, "version 2, line 1 says 1"),
+    ],
+)
+def test_damaged_header_fields_are_one_line(change: dict, fragment: str) -> None:
+    header, body = _split(_v1(ck.dumps(_snapshot_tree(), step=5)))
+    header.update(change)
+    _load_error(_join(1, header, body, reseal=False), "damaged header", fragment)
+
+
+def test_version_2_header_is_checksummed() -> None:
+    data = ck.dumps(_snapshot_tree(), step=5)
+    header, body = _split(data)
+    for change in ({"step": 6}, {"written": 0.0}, {"arrays": header["arrays"][::-1]}):
+        _load_error(_join(2, dict(header, **change), body), "header checksum mismatch")
+    swapped = [
+        dict(a, dtype="<i8" if a["dtype"] == "<f8" else a["dtype"]) for a in header["arrays"]
+    ]
+    _load_error(_join(2, dict(header, arrays=swapped), body), "header checksum mismatch")
+    no_sum = {k: v for k, v in header.items() if k != "header_sha256"}
+    _load_error(_join(2, no_sum, body), "header checksum mismatch")
+    # a damaged body with a matching body checksum still reaches the body checks
+    _load_error(_join(2, header, b"xyz" + body[3:]), "damaged body")
+    # line 1 claiming version 1 does not skip the header checksum
+    _load_error(_join(1, dict(header, step=6), body), "header checksum mismatch")
