@@ -2,6 +2,7 @@
 test_bridge_mock.py): bring-up per flavour, steps, bumps without traffic, refusals, detections,
 retries, the PX4 stream and its watchdog, finish, counters and the .tlog."""
 
+import contextlib
 import dataclasses
 import math
 import socket
@@ -258,6 +259,24 @@ def free_port():
     return p
 
 
+@contextlib.contextmanager
+def fake_vehicle(flavour, *args, fake=None, **kw):
+    """A FakeAutopilot and a Vehicle connected to it (``args``/``kw`` after the URL and GEO go to
+    connect_vehicle, ``fake`` to the FakeAutopilot), both closed afterwards."""
+    port = free_port()
+    ap = FakeAutopilot(port, flavour, **(fake or {}))
+    ap.start()
+    try:
+        kw.setdefault("heartbeat_timeout_s", 3.0)
+        v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, *args, **kw)
+        try:
+            yield v, ap
+        finally:
+            v.close()
+    finally:
+        ap.stop()
+
+
 FAST = BridgeSettings(
     speed_mps=math.inf,
     arrival_base_s=0.3,
@@ -369,14 +388,8 @@ def test_retry_on_lost_setpoint(flight):
 
 
 def test_retry_on_lost_setpoint_without_keepalives(tmp_path):
-    port = free_port()
-    ap = FakeAutopilot(port, "ardupilot")
-    ap.start()
     s = dataclasses.replace(FAST, keepalive_s=0.0)
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=s
-    )
-    try:
+    with fake_vehicle("ardupilot", arm=True, settings=s) as (v, ap):
         v.prepare(20.0)
         ap.drop_setpoints = 1
         t = time.monotonic()
@@ -384,9 +397,6 @@ def test_retry_on_lost_setpoint_without_keepalives(tmp_path):
         took = time.monotonic() - t
         assert o.moved and o.retries == 1 and v.retries == 1
         assert took >= FAST.arrival_base_s * 0.9 and v.counters["setpoint_keepalives"] == 0
-    finally:
-        v.close()
-        ap.stop()
 
 
 def test_timeout_is_no_obstacle(flight):
@@ -405,19 +415,9 @@ def test_timeout_is_no_obstacle(flight):
 def test_link_lost_as_soon_as_the_heartbeat_is_stale(tmp_path):
     """A vehicle gone silent mid-step: LinkLost once the heartbeat is older than
     safety.link_timeout_s (floor 1.5 s), not after every arrival retry (here 3 x 2 s)."""
-    port = free_port()
-    ap = FakeAutopilot(port, "ardupilot")
-    ap.start()
     s = dataclasses.replace(FAST, arrival_base_s=2.0, max_retries=3)
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}",
-        GEO,
-        SafetyLimits(link_timeout_s=1.5),
-        heartbeat_timeout_s=3.0,
-        arm=True,
-        settings=s,
-    )
-    try:
+    limits = SafetyLimits(link_timeout_s=1.5)
+    with fake_vehicle("ardupilot", limits, arm=True, settings=s) as (v, ap):
         v.prepare(20.0)
         ap.stop()  # the vehicle falls silent
         t = time.monotonic()
@@ -426,24 +426,11 @@ def test_link_lost_as_soon_as_the_heartbeat_is_stale(tmp_path):
         took = time.monotonic() - t
         assert took < 1.8, took  # heartbeat age 1.5 s at most, not 4 x 2 s of resends
         assert v.counters["link_lost_in_step"] == 1
-    finally:
-        v.close()
 
 
 def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):
-    port = free_port()
-    ap = FakeAutopilot(port, "px4")
-    ap.start()
     s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3, px4_prestream_s=0.3)
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}",
-        GEO,
-        tlog=tmp_path / "p.tlog",
-        heartbeat_timeout_s=3.0,
-        arm=True,
-        settings=s,
-    )
-    try:
+    with fake_vehicle("px4", tlog=tmp_path / "p.tlog", arm=True, settings=s) as (v, ap):
         v.prepare(15.0)
         v.goto_cell(1, 0)
         n0 = v.keepalive.sent_setpoints
@@ -454,9 +441,6 @@ def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):
         time.sleep(0.3)
         assert v.keepalive.sent_setpoints == n1  # planner silent: stream paused
         assert v.keepalive.paused_by_watchdog > 0
-    finally:
-        v.close()
-        ap.stop()
     recs = list(read_tlog(tmp_path / "p.tlog"))
     first_mode_cmd = next(
         i for i, r in enumerate(recs) if r.msg.get_type() == "COMMAND_LONG" and r.msg.command == 176
@@ -468,48 +452,28 @@ def test_px4_stream_runs_before_offboard_and_watchdog(tmp_path):
 
 
 def test_ardupilot_takeoff_command(tmp_path):
-    port = free_port()
-    ap = FakeAutopilot(port, "ardupilot")
-    ap.start()
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
-    )
-    try:
+    with fake_vehicle("ardupilot", arm=True, settings=FAST) as (v, ap):
         v.prepare(12.0)
         cmds = [c for c in ap.commands if c != 512]  # 512: REQUEST_MESSAGE HOME_POSITION
         assert cmds[:3] == [176, 400, 22]  # GUIDED, arm, NAV_TAKEOFF
         v.finish("land")
         assert v.mode == "LAND"
-    finally:
-        v.close()
-        ap.stop()
 
 
 def test_refused_command_is_clear(tmp_path):
-    port = free_port()
-    ap = FakeAutopilot(port, "ardupilot")
-    ap.start()
-    v = connect_vehicle(f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, settings=FAST)
-    try:
+    with fake_vehicle("ardupilot", settings=FAST) as (v, ap):
         v.wait_position()
         with pytest.raises(BridgeError, match="refused MAV_CMD_NAV_TAKEOFF: DENIED"):
             v.command(22, 0, 0, 0, 0, 0, 0, 10.0)  # not armed, not GUIDED
-    finally:
-        v.close()
-        ap.stop()
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_local_frame_placed_by_home_position(flavour):
     # a real vehicle's local origin is where its EKF started: here 23 m north, 31 m east of
     # the mission origin, the vehicle standing in cell (3, 2)
-    port = free_port()
-    ap = FakeAutopilot(port, flavour, local_origin=(23.0, 31.0), start=(3, 2))
-    ap.start()
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
-    )
-    try:
+    with fake_vehicle(
+        flavour, fake=dict(local_origin=(23.0, 31.0), start=(3, 2)), arm=True, settings=FAST
+    ) as (v, ap):
         v.prepare(10.0)
         assert v.local_offset == pytest.approx((23.0, 31.0), abs=0.02)
         assert v.local_offset_source == "HOME_POSITION"
@@ -517,20 +481,11 @@ def test_local_frame_placed_by_home_position(flavour):
         o = v.goto_cell(4, 2)
         assert o.moved and o.cell == (4, 2)
         assert ap.pos[:2] == pytest.approx([20.0, 40.0], abs=0.05)  # mission frame, as asked
-    finally:
-        v.close()
-        ap.stop()
 
 
 def test_ardupilot_hold_when_planner_stalls():
-    port = free_port()
-    ap = FakeAutopilot(port, "ardupilot")
-    ap.start()
     s = BridgeSettings(speed_mps=math.inf, arrival_base_s=0.3, watchdog_s=0.3)
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=s
-    )
-    try:
+    with fake_vehicle("ardupilot", arm=True, settings=s) as (v, ap):
         v.prepare(15.0)
         v.goto_cell(1, 0)
         n0 = ap.setpoints
@@ -540,9 +495,6 @@ def test_ardupilot_hold_when_planner_stalls():
         assert ap.pos[:2] == pytest.approx([0.0, 10.0])
         o = v.goto_cell(2, 0)  # the planner is back
         assert o.moved
-    finally:
-        v.close()
-        ap.stop()
 
 
 def test_hostile_values_do_not_break_the_vehicle(flight):
@@ -680,31 +632,16 @@ def test_unstamped_senses_keep_the_receive_time_rule(flight):
 
 
 def test_ardupilot_takeoff_ack_lost_and_resend_refused_while_climbing():
-    port = free_port()
-    ap = FakeAutopilot(port, "ardupilot")
-    ap.lose_takeoff_acks = 1
-    ap.start()
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
-    )
-    try:
+    with fake_vehicle("ardupilot", arm=True, settings=FAST) as (v, ap):
+        ap.lose_takeoff_acks = 1
         v.prepare(12.0)  # no "autopilot refused MAV_CMD_NAV_TAKEOFF: FAILED"
         assert ap.in_air_refusals == 1 and v.flavour.takeoff_refusals_in_air == 1
         assert v.cell == (0, 0) and v.position_ned[2] == pytest.approx(-12.0)
         assert v.goto_cell(1, 0).moved
-    finally:
-        v.close()
-        ap.stop()
 
 
 def test_ardupilot_takeoff_refused_on_the_ground_still_raises():
-    port = free_port()
-    ap = FakeAutopilot(port, "ardupilot")
-    ap.start()
-    v = connect_vehicle(
-        f"udpin:127.0.0.1:{port}", GEO, heartbeat_timeout_s=3.0, arm=True, settings=FAST
-    )
-    try:
+    with fake_vehicle("ardupilot", arm=True, settings=FAST) as (v, ap):
         v.prepare(12.0)
         ap.pos[2] = 0.0  # landed again, then a take-off the vehicle refuses on the ground
         ap.mode = 5
@@ -713,9 +650,6 @@ def test_ardupilot_takeoff_refused_on_the_ground_still_raises():
         v._forget_mode()
         with pytest.raises(BridgeError, match="refused MAV_CMD_NAV_TAKEOFF: DENIED"):
             v.flavour._takeoff(12.0, 0.0)
-    finally:
-        v.close()
-        ap.stop()
 
 
 # -- the mode watch: a pilot (or a failsafe) takes over, the bridge never fights it ------------
