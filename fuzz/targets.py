@@ -544,7 +544,7 @@ def fuzz_checkpoint_resealed(data: bytes) -> None:
     fuzz_checkpoint(reseal(data))
 
 
-# Crashes found and reported, not yet fixed (fuzz/crashes/README.md): code we do not own.
+# Crashes found and reported but not yet fixed (fuzz/crashes/README.md; none open now).
 # Per target, what a known crash looks like: an exception whose innermost project frame is in
 # the named file, or (for "one line" failures) a substring of our assertion's message. Tests
 # xfail on known crashes only; `fuzz.run --skip-known` fuzzes past them to look for new ones.
