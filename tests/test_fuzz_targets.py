@@ -19,10 +19,11 @@ from fuzz.targets import KNOWN_BUGS, TARGETS, is_known_bug, pack_chunks, reseal,
 SEEDS = seeds()
 # the mock ticks its whole state machine per datagram: fewer inputs keep this file fast
 BUDGET = {"mock_datagram": 60, "mock_signed": 60}
-CRASH_DIR = Path(__file__).resolve().parent.parent / "fuzz" / "crashes"
-# saved reproducers are the files the loaders read; the target that reads each kind
-CRASH_TARGET = {".npz": "knowledge_file", ".qpck": "checkpoint", ".yaml": "mission_file"}
-CRASHES = sorted(p for p in CRASH_DIR.iterdir() if p.suffix in CRASH_TARGET)
+FUZZ_DIR = Path(__file__).resolve().parent.parent / "fuzz"
+# saved inputs are named "<target>-<what it raised>-<line>...": open ones in fuzz/crashes/,
+# fixed ones kept in fuzz/regressions/ so the bug stays fixed
+CRASHES = sorted(p for p in (FUZZ_DIR / "crashes").iterdir() if p.name.split("-")[0] in TARGETS)
+REGRESSIONS = sorted((FUZZ_DIR / "regressions").iterdir())
 
 
 def mutants(seed_inputs: list[bytes], n: int, rnd: random.Random) -> list[bytes]:
@@ -69,15 +70,26 @@ def test_target_survives_seeds_and_mutations(name: str) -> None:
         pytest.xfail(f"{len(known)} known crashes (fuzz/crashes/README.md), e.g. {known[0]}")
 
 
-@pytest.mark.parametrize("path", CRASHES, ids=[p.name for p in CRASHES])
-def test_reported_reproducers_are_fixed_or_still_known(path: Path) -> None:
-    """Each saved reproducer: a clean error once fixed (then this passes), else a known bug."""
-    target = CRASH_TARGET[path.suffix]
-    try:
-        TARGETS[target](path.read_bytes())
-    except Exception as exc:
-        assert is_known_bug(target, exc), repr(exc)
-        pytest.xfail(f"not fixed yet: {exc!r}")
+def test_open_reproducers_are_known_bugs() -> None:
+    """Each open reproducer (fuzz/crashes/) still crashes as its KNOWN_BUGS entry says, or it
+    is fixed: then move it to fuzz/regressions/ and drop the entry."""
+    fixed = []
+    for path in CRASHES:
+        target = path.name.split("-")[0]
+        try:
+            TARGETS[target](path.read_bytes())
+        except Exception as exc:
+            assert is_known_bug(target, exc), (path.name, repr(exc))
+        else:
+            fixed.append(path.name)
+    assert not fixed, f"fixed: move to fuzz/regressions/ and drop from KNOWN_BUGS: {fixed}"
+
+
+@pytest.mark.parametrize("path", REGRESSIONS, ids=[p.name for p in REGRESSIONS])
+def test_fixed_crashes_stay_fixed(path: Path) -> None:
+    """The fuzzer's past crashes (knowledge bases, checkpoints, missions): a clean one-line
+    error now, never a traceback."""
+    TARGETS[path.name.split("-")[0]](path.read_bytes())
 
 
 # the file targets whose reported crashes are fixed: no known bugs left, so a crash on their
