@@ -573,17 +573,48 @@ def test_tlog_append(tmp_path: Path, mock: Any, backend: str) -> None:
     assert len(both) > len(first) > 0 and both[: len(first)] == first
 
 
-def _other_gcs_hold(url: str) -> None:
-    """A second ground station (system 254, its own socket) puts the vehicle in HOLD."""
+def _other_gcs_hold(url: str, main: int = 4, sub: int = 3) -> None:
+    """A second ground station (system 254, its own socket) puts the vehicle in HOLD (PX4 main
+    mode 4, sub 3; OFFBOARD is main 6)."""
     from pymavlink import mavutil
 
     gcs = mavutil.mavlink_connection(url, source_system=254, source_component=190)
     try:
         for _ in range(3):
-            gcs.mav.command_long_send(1, 1, 176, 0, 1 | 128, 4, 3, 0, 0, 0, 0)
+            gcs.mav.command_long_send(1, 1, 176, 0, 1 | 128, main, sub, 0, 0, 0, 0)
             time.sleep(0.05)
     finally:
         gcs.close()
+
+
+def _pump_until(v: Any, pred: Any, seconds: float) -> bool:
+    end = time.monotonic() + seconds
+    while not pred() and time.monotonic() < end:
+        v.pump(0.1)
+    return bool(pred())
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_pilot_hands_back_with_the_mode_switch(tmp_path: Path, mock: Any, backend: str) -> None:
+    """PX4 takes OFFBOARD only with a live setpoint stream: while the other GCS has the vehicle
+    the bridge keeps one, holding where the vehicle is, so switching back to OFFBOARD works and
+    the vehicle stays put (longer than the watchdog: a flight waiting for the hand-back pumps)."""
+    v = _vehicle(backend, mock, tmp_path)
+    try:
+        v.prepare(15.0)
+        assert v.goto_cell(0, 1).moved and v.goto_cell(1, 1).moved
+        _other_gcs_hold(mock.url)
+        assert _pump_until(v, lambda: v.mode_left_by_vehicle == "HOLD", 3.0)
+        wd = v.settings.watchdog_s or 0.0
+        _pump_until(v, lambda: False, wd + 0.5)  # the operator takes a while
+        assert v.counters["stream_standby_setpoints"] > 0
+        _other_gcs_hold(mock.url, main=6, sub=0)  # the pilot's switch back to OFFBOARD
+        assert _pump_until(v, lambda: mock.autopilot.mode == "OFFBOARD", 3.0), mock.autopilot.mode
+        assert v.sense().cell == (1, 1)  # held where the pilot left it
+        v.prepare(15.0)  # the flight takes it back (TakeoverWatch does this on the hand-back)
+        assert v.in_setpoint_mode and v.goto_cell(2, 1).moved
+    finally:
+        v.close()
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -17,8 +17,10 @@ senses (dated by the vehicle's clock), ``restore`` and the mode watch (``ModeCha
 of the pymavlink backend, in the shared :class:`bridge.vehicle.VehicleTelemetry` (see
 :mod:`bridge.vehicle`): the gate (:func:`bridge.safety.check_setpoint`) refuses a cell without
 any traffic; an arrival is a position report newer than the setpoint inside the acceptance
-radius. MAVSDK goes on streaming its setpoint after PX4 left OFFBOARD on its own: the transport
-withholds it then (``Offboard.stop`` would command HOLD over the pilot).
+radius. MAVSDK's setpoints of the old target are withheld by the transport once PX4 left
+OFFBOARD on its own (``Offboard.stop`` would command HOLD over the pilot); meanwhile the
+watchdog thread streams a hold where the vehicle reports itself, on our own link, so the pilot
+can switch back to OFFBOARD (PX4 takes it only with a live stream).
 
 Where MAVSDK differs, the backend makes up for it:
 
@@ -45,7 +47,7 @@ from typing import Any
 
 from bridge.errors import BridgeError, ModeChanged
 from bridge.flavours.base import climb_timeout_s
-from bridge.flavours.px4 import PX4
+from bridge.flavours.px4 import PX4, TYPE_MASK_POS_YAW
 from bridge.geo import GeoFrame
 from bridge.mavlink import AUTOPILOT_COMPONENT_ID
 from bridge.mavsdk_backend.link import MavsdkLink
@@ -173,6 +175,8 @@ class MavsdkVehicle(VehicleTelemetry):
         self._pos_wire = 0.0  # the wire time of MAVSDK's latest position callback
         # counters (the shared ones are in _init_telemetry)
         self.watchdog_holds = 0
+        self.standby_setpoints = 0  # holds where it is, sent while a pilot has the vehicle
+        self._t_start = time.monotonic()  # our messages' time_boot_ms
         self.offboard_resumes = 0
         # offboard control: one planner call or the watchdog at a time
         self._ctl = threading.RLock()
@@ -223,6 +227,7 @@ class MavsdkVehicle(VehicleTelemetry):
             "planner_stalls": self.watchdog_holds,
             "offboard_resumes": self.offboard_resumes,
             "stream_paused_by_mode": ml.withheld,
+            "stream_standby_setpoints": self.standby_setpoints,
             "ignored_msgs": self.ignored_msgs + ml.not_fed,
             "detection_msgs": self.detection_msgs,
             "detections_elsewhere": self.detections_elsewhere,
@@ -333,7 +338,10 @@ class MavsdkVehicle(VehicleTelemetry):
 
     def pump(self, timeout: float = 0.0) -> int:
         """Let telemetry in for up to ``timeout`` s (the reader thread receives all the time;
-        this only waits, and does not count as planner activity for the watchdog)."""
+        this only waits, and does not count as planner activity for the watchdog, except while
+        a pilot has the vehicle: a flight waiting for the hand-back keeps the standby stream)."""
+        if self._mode_left:
+            self._kick()
         if timeout > 0:
             with self._cond:
                 self._cond.wait(timeout)
@@ -597,13 +605,41 @@ class MavsdkVehicle(VehicleTelemetry):
 
     # -- watchdog -----------------------------------------------------------------------------
 
+    def _standby(self) -> None:
+        """While a pilot has the vehicle: a hold where it reports itself, on our own link (MAVSDK
+        ends its stream once PX4 leaves offboard, and PX4 takes OFFBOARD back only with a live
+        stream, so without this the pilot's switch could not hand control back). PX4 ignores it
+        outside OFFBOARD."""
+        p = self.position_ned
+        if p is None:
+            return
+        ln, le = self.to_vehicle_ne(p[0], p[1])
+        mav = self.link.mav
+        ms = int((time.monotonic() - self._t_start) * 1000) & 0xFFFFFFFF
+        msg = mav.set_position_target_local_ned_encode(
+            ms, self.target_system, AUTOPILOT_COMPONENT_ID, 1, TYPE_MASK_POS_YAW,
+            ln, le, p[2], 0, 0, 0, 0, 0, 0, self.geo.yaw_rad, 0,
+        )  # fmt: skip
+        self.mlink.send_pymavlink(msg)
+        self.standby_setpoints += 1
+
     def _watch(self) -> None:
         period = 0.05
         while not self._closed:
             time.sleep(period)
             wd = self.settings.watchdog_s
-            if wd is None or not self._offboard_on or self._mode_left:
-                continue  # (never command HOLD over a pilot who took the vehicle)
+            silent = wd is not None and time.monotonic() - self._last_kick > wd
+            if self._mode_left:
+                # never command HOLD over a pilot who took the vehicle; a live planner keeps
+                # the stream that lets the pilot hand back
+                if not silent:
+                    try:
+                        self._standby()
+                    except Exception:  # noqa: BLE001 - a closing link: the loop ends next
+                        pass
+                continue
+            if wd is None or not self._offboard_on:
+                continue
             if time.monotonic() - self._last_kick <= wd:
                 continue
             # a planner call in progress is not a stall: never fight it for the lock
