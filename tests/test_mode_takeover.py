@@ -129,7 +129,9 @@ def test_handed_back_after_a_second_the_flight_completes(
     changed = [r for r in recs if r["type"] == "mode_changed"]
     back = [r for r in recs if r["type"] == "mode_back"]
     assert len(changed) == 1 and changed[0]["mode"] == away and len(back) == 1
-    assert back[0]["paused_s"] > 1.0
+    # the vehicle's 1 Hz heartbeat tells the bridge of the switch up to a second late: the
+    # pause is what is left of the 1.5 s, never more than 1.5 s plus a few polls
+    assert 0.2 < back[0]["paused_s"] < 1.5 + 1.0
     # the step after the pause starts (or, settled, ends) in the cell the vehicle was handed
     # back in
     i = recs.index(back[0])
@@ -137,7 +139,8 @@ def test_handed_back_after_a_second_the_flight_completes(
     assert back[0]["cell"] in (nxt["cell"], nxt["outcome"]["cell"])
     assert nxt["step"] == changed[0]["step"] + 1  # the paused step counted once
     tk = res.summary["takeover"]
-    assert tk["takeovers"] == 1 and tk["handed_back"] == 1 and tk["paused_s"] > 1.0
+    assert tk["takeovers"] == 1 and tk["handed_back"] == 1
+    assert tk["paused_s"] == pytest.approx(back[0]["paused_s"], abs=1e-3)
     text = out.getvalue()
     mode = "GUIDED" if flavour == "ardupilot" else "OFFBOARD"
     assert f"vehicle left {mode} (now {away}): planner paused, waiting up to 30 s" in text
