@@ -41,18 +41,7 @@ def harness(world, flavour: str, **kw) -> Harness:
 
 def fly_up(h: Harness, alt: float = 10.0) -> None:
     """Into the setpoint mode, armed and at ``alt``, the flavour's documented way."""
-    if h.ap.flavour.name == "ardupilot":
-        h.command(176, 1, 4)
-        h.command(400, 1)
-        h.command(22, 0, 0, 0, 0, 0, 0, alt)
-    else:
-        n, e = h.ap.n, h.ap.e
-        for _ in range(3):  # the stream first, then OFFBOARD, then arm (the bridge's order)
-            h.setpoint(n, e, -alt)
-            h.advance(0.1)
-        h.command(176, 1, 6)
-        h.command(400, 1)
-        h.setpoint(n, e, -alt)
+    h.take_off(alt)
     assert h.ap.alt == alt and h.ap.armed
     h.take()
 

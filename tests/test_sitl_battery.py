@@ -94,16 +94,8 @@ def test_hover_drains_a_little_with_time(world):
 def test_empty_battery_lands_and_refuses_to_fly_again(world, flavour):
     # 10 m climb + 7 cells of 10 m: empty at 80 m, one cell short of the last goal
     h = Harness(*world, flavour=flavour, battery=BatterySettings(capacity_m=80.0, hover_s=1e9))
-    if flavour == "ardupilot":
-        guided_up(h)
-    else:
-        for _ in range(3):
-            h.setpoint(h.ap.n, h.ap.e, -10.0)
-            h.advance(0.1)
-        h.command(176, 1, 6)
-        h.command(400, 1)
-        h.setpoint(h.ap.n, h.ap.e, -10.0)
-        assert h.ap.alt == 10.0
+    h.take_off(10.0)
+    assert h.ap.alt == 10.0 and h.ap.armed
     h.advance(0.05)
     h.take()
     msgs = []

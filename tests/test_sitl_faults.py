@@ -333,16 +333,7 @@ def test_gcs_heartbeat_loss_failsafe(world, flavour, action, mode):
     h = Harness(*world, flavour=flavour, gcs_failsafe=action, gcs_timeout_s=2.0, instant=False)
     gcs_hb = h.mav.heartbeat_encode(6, 8, 0, 0, 0)
     h.send(gcs_hb)
-    if flavour == "ardupilot":
-        h.command(176, 1, 4)
-        h.command(400, 1)
-        h.command(22, 0, 0, 0, 0, 0, 0, 10.0)
-    else:
-        for _ in range(3):
-            h.setpoint(h.ap.n, h.ap.e, -10.0)
-            h.advance(0.1)
-        h.command(176, 1, 6)
-        h.command(400, 1)
+    h.take_off(10.0)
     for _ in range(12):  # climbing, the GCS still there (and the PX4 stream alive)
         h.send(gcs_hb)
         h.setpoint(h.ap.n, h.ap.e, -10.0)

@@ -49,6 +49,23 @@ class Harness:
             )
         )
 
+    def take_off(self, alt: float = 10.0) -> None:
+        """Into the setpoint mode, armed, climbing to ``alt``, the flavour's documented way:
+        ArduPilot GUIDED, arm, NAV_TAKEOFF; PX4 the stream first, then OFFBOARD, arm and the
+        climb setpoint (the bridge's order). The instant mock is there at once."""
+        if self.ap.flavour.name == "ardupilot":
+            self.command(176, 1, 4)
+            self.command(400, 1)
+            self.command(22, 0, 0, 0, 0, 0, 0, alt)
+            return
+        n, e = self.ap.n, self.ap.e
+        for _ in range(3):
+            self.setpoint(n, e, -alt)
+            self.advance(0.1)
+        self.command(176, 1, 6)
+        self.command(400, 1)
+        self.setpoint(n, e, -alt)
+
     def advance(self, dt: float, step: float = 0.01) -> None:
         """Move the clock by ``dt``, ticking every ``step`` seconds."""
         end = self.t + dt
