@@ -26,9 +26,7 @@ def world():
 
 
 def guided_up(h: Harness, alt: float = 10.0) -> None:
-    h.command(176, 1, 4)
-    h.command(400, 1)
-    h.command(22, 0, 0, 0, 0, 0, 0, alt)
+    h.take_off(alt)
     assert h.ap.armed and h.ap.alt == alt
     h.take()
 

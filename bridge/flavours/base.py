@@ -176,7 +176,7 @@ class KeepAlive(threading.Thread):
                         self._check_stall(now)
                         continue
                     silent = self.watchdog_s is not None and now - self.last_kick > self.watchdog_s
-                    if getattr(self.host, "_mode_left", False):
+                    if getattr(self.host, "mode_left_by_vehicle", None) is not None:
                         # a pilot or the vehicle's failsafe took over: never re-command it.
                         # A hold where it is now keeps the stream alive (PX4 ignores it outside
                         # OFFBOARD, and refuses OFFBOARD without a stream), so the pilot can
